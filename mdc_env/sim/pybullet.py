@@ -1,0 +1,273 @@
+"""PyBullet backend: the only module of the project that imports pybullet.
+
+One :class:`~pybullet_utils.bullet_client.BulletClient` per backend, connected
+lazily on the first :meth:`PyBulletSim.build` (so an unbuilt env pickles, forks and
+spawns), freed by :meth:`PyBulletSim.close`. Every call passes the client id.
+
+The arm is one multibody with a fixed base. Module ``i`` owns two links: a tiny
+massless-in-effect *gimbal* link behind a revolute joint about local y (joint
+``2i``), and the module link behind a revolute joint about local x (joint
+``2i + 1``), carrying a capsule of the module's radius around ``[0, l_i]`` on z.
+Obstacles are static capsules and spheres. Self-collision is off (the paper's arm
+never folds onto itself and the env does not model it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+from mdc_env.arm import ArmSpec
+from mdc_env.obstacles import Bar, Obstacle, Sphere
+
+__all__ = ["PyBulletSim"]
+
+_GIMBAL_MASS_FRACTION = 0.01
+_ARM_COLOR = (0.85, 0.55, 0.15, 1.0)
+_OBSTACLE_COLOR = (0.35, 0.4, 0.9, 1.0)
+
+
+def _quat_z_to(direction: np.ndarray) -> tuple[float, float, float, float]:
+    """Quaternion (xyzw) rotating +z onto ``direction``."""
+    d = direction / np.linalg.norm(direction)
+    axis = np.cross((0.0, 0.0, 1.0), d)
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return (0.0, 0.0, 0.0, 1.0) if d[2] > 0 else (1.0, 0.0, 0.0, 0.0)
+    angle = math.atan2(s, d[2])
+    axis = axis / s * math.sin(angle / 2)
+    return (float(axis[0]), float(axis[1]), float(axis[2]), math.cos(angle / 2))
+
+
+class PyBulletSim:
+    """Rigid-body physics of one arm; see :class:`mdc_env.sim.base.SimBackend`.
+
+    Args:
+        control_dt: control period (s).
+        physics_dt: physics time step (s); ``control_dt`` must be a whole multiple.
+        solver_iterations: constraint solver iterations per physics step.
+        gravity: world gravity (m/s²).
+        gui: connect to the PyBullet GUI instead of DIRECT.
+    """
+
+    def __init__(
+        self,
+        control_dt: float = 0.1,
+        physics_dt: float = 0.01,
+        solver_iterations: int = 50,
+        gravity: Sequence[float] = (0.0, 0.0, -9.81),
+        gui: bool = False,
+    ) -> None:
+        substeps = control_dt / physics_dt
+        if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
+            raise ValueError(
+                f"control_dt must be a whole multiple of physics_dt, got control_dt={control_dt!r}, "
+                f"physics_dt={physics_dt!r}"
+            )
+        self.control_dt = float(control_dt)
+        self.physics_dt = float(physics_dt)
+        self.substeps = int(round(substeps))
+        self.solver_iterations = int(solver_iterations)
+        self.gravity = tuple(float(g) for g in gravity)
+        self.gui = bool(gui)
+        self._client: BulletClient | None = None
+        self._arm_id = -1
+        self._obstacle_ids: list[int] = []
+        self._num_modules = 0
+        self._joints: list[int] = []
+        self._torques: list[float] = []
+
+    # -- lifecycle ------------------------------------------------------------------
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.update(_client=None, _arm_id=-1, _obstacle_ids=[], _num_modules=0, _joints=[], _torques=[])
+        return state
+
+    def _connect(self) -> BulletClient:
+        if self._client is None:
+            mode = pybullet.GUI if self.gui else pybullet.DIRECT
+            self._client = BulletClient(connection_mode=mode)
+            if self.gui:
+                self._client.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
+        return self._client
+
+    @property
+    def connected(self) -> bool:
+        return self._client is not None
+
+    def close(self) -> None:
+        client, self._client = self._client, None
+        if client is not None:
+            try:
+                client.disconnect()
+            except pybullet.error:
+                pass
+
+    def __del__(self) -> None:
+        self.close()
+
+    # -- world ------------------------------------------------------------------------
+    def build(self, arm: ArmSpec, obstacles: Sequence[Obstacle]) -> None:
+        p = self._connect()
+        p.resetSimulation()
+        p.setGravity(*self.gravity)
+        p.setTimeStep(self.physics_dt)
+        # The default sequential-impulse solver cannot make a chain of velocity motors hold
+        # (a 6-module arm sags by >1 rad under gravity); the Dantzig LCP solver solves them exactly.
+        p.setPhysicsEngineParameter(
+            numSolverIterations=self.solver_iterations,
+            deterministicOverlappingPairs=1,
+            constraintSolverType=pybullet.CONSTRAINT_SOLVER_LCP_DANTZIG,
+        )
+        self._arm_id = self._create_arm(p, arm)
+        for i in range(arm.num_modules):
+            p.setCollisionFilterGroupMask(self._arm_id, 2 * i, collisionFilterGroup=0, collisionFilterMask=0)
+        self._obstacle_ids = [self._create_obstacle(p, ob) for ob in obstacles]
+        n = arm.num_modules
+        self._num_modules = n
+        # Joint order (θx, θy) per module: PyBullet joint 2i is about y, 2i + 1 about x.
+        self._joints = [j for i in range(n) for j in (2 * i + 1, 2 * i)]
+        self._torques = [m.max_torque for m in arm.modules for _ in range(2)]
+        # Disable the default velocity motors so only our commands act.
+        p.setJointMotorControlArray(
+            self._arm_id, self._joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 2 * n, forces=self._torques
+        )
+
+    @staticmethod
+    def _create_arm(p: BulletClient, arm: ArmSpec) -> int:
+        masses, collisions, visuals, positions, inertial_positions = [], [], [], [], []
+        parents, joint_types, axes = [], [], []
+        previous_length = 0.0
+        for i, module in enumerate(arm.modules):
+            # Gimbal link: joint about y at the end of the previous link.
+            masses.append(module.mass * _GIMBAL_MASS_FRACTION)
+            # A shape gives the gimbal a non-zero inertia (a zero one makes the chain singular);
+            # its collisions are filtered out after creation.
+            collisions.append(p.createCollisionShape(pybullet.GEOM_SPHERE, radius=module.radius))
+            visuals.append(-1)
+            positions.append((0.0, 0.0, previous_length))
+            inertial_positions.append((0.0, 0.0, 0.0))
+            parents.append(2 * i)  # 1-based link index of the previous module link; 0 is the base
+            joint_types.append(pybullet.JOINT_REVOLUTE)
+            axes.append((0.0, 1.0, 0.0))
+            # Module link: joint about x at the gimbal, capsule along z.
+            half = (0.0, 0.0, module.length / 2)
+            masses.append(module.mass)
+            collisions.append(
+                p.createCollisionShape(
+                    pybullet.GEOM_CAPSULE, radius=module.radius, height=module.length, collisionFramePosition=half
+                )
+            )
+            visuals.append(
+                p.createVisualShape(
+                    pybullet.GEOM_CAPSULE,
+                    radius=module.radius,
+                    length=module.length,
+                    visualFramePosition=half,
+                    rgbaColor=_ARM_COLOR,
+                )
+            )
+            positions.append((0.0, 0.0, 0.0))
+            inertial_positions.append(half)
+            parents.append(2 * i + 1)
+            joint_types.append(pybullet.JOINT_REVOLUTE)
+            axes.append((1.0, 0.0, 0.0))
+            previous_length = module.length
+        count = len(masses)
+        identity = (0.0, 0.0, 0.0, 1.0)
+        return p.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=-1,
+            baseVisualShapeIndex=-1,
+            basePosition=arm.base_position,
+            baseOrientation=arm.base_orientation,
+            linkMasses=masses,
+            linkCollisionShapeIndices=collisions,
+            linkVisualShapeIndices=visuals,
+            linkPositions=positions,
+            linkOrientations=[identity] * count,
+            linkInertialFramePositions=inertial_positions,
+            linkInertialFrameOrientations=[identity] * count,
+            linkParentIndices=parents,
+            linkJointTypes=joint_types,
+            linkJointAxis=axes,
+        )
+
+    @staticmethod
+    def _create_obstacle(p: BulletClient, obstacle: Obstacle) -> int:
+        if isinstance(obstacle, Sphere):
+            shape = p.createCollisionShape(pybullet.GEOM_SPHERE, radius=obstacle.radius)
+            visual = p.createVisualShape(pybullet.GEOM_SPHERE, radius=obstacle.radius, rgbaColor=_OBSTACLE_COLOR)
+            return p.createMultiBody(0.0, shape, visual, basePosition=obstacle.center)
+        if isinstance(obstacle, Bar):
+            a, b = np.asarray(obstacle.start), np.asarray(obstacle.end)
+            length = float(np.linalg.norm(b - a))
+            shape = p.createCollisionShape(pybullet.GEOM_CAPSULE, radius=obstacle.radius, height=length)
+            visual = p.createVisualShape(
+                pybullet.GEOM_CAPSULE, radius=obstacle.radius, length=length, rgbaColor=_OBSTACLE_COLOR
+            )
+            return p.createMultiBody(
+                0.0, shape, visual, basePosition=((a + b) / 2).tolist(), baseOrientation=_quat_z_to(b - a)
+            )
+        raise TypeError(f"obstacle must be a Bar or a Sphere, got {obstacle!r}")
+
+    def _require(self) -> BulletClient:
+        if self._client is None or self._arm_id < 0:
+            raise RuntimeError("PyBulletSim.build() must be called before using the simulation")
+        return self._client
+
+    # -- joints -----------------------------------------------------------------------
+    def set_joint_state(self, angles: np.ndarray, velocities: np.ndarray) -> None:
+        p = self._require()
+        q = np.asarray(angles, dtype=float).reshape(-1)
+        v = np.asarray(velocities, dtype=float).reshape(-1)
+        p.resetJointStatesMultiDof(
+            self._arm_id, self._joints, targetValues=[[x] for x in q], targetVelocities=[[x] for x in v]
+        )
+
+    def step(self, velocities: np.ndarray, locked: np.ndarray) -> None:
+        p = self._require()
+        p.setJointMotorControlArray(
+            self._arm_id,
+            self._joints,
+            pybullet.VELOCITY_CONTROL,
+            targetVelocities=np.asarray(velocities, dtype=float).reshape(-1).tolist(),
+            forces=self._torques,
+        )
+        for _ in range(self.substeps):
+            p.stepSimulation()
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        p = self._require()
+        states = p.getJointStates(self._arm_id, self._joints)
+        q = np.array([s[0] for s in states]).reshape(self._num_modules, 2)
+        v = np.array([s[1] for s in states]).reshape(self._num_modules, 2)
+        return q, v
+
+    def contacts(self) -> np.ndarray:
+        p = self._require()
+        touching: set[tuple[int, int]] = set()
+        for point in p.getContactPoints(bodyA=self._arm_id):
+            link, other = point[3], point[2]
+            if other != self._arm_id and link >= 0:
+                touching.add((link // 2, other))
+        counts = np.zeros(self._num_modules, dtype=np.int64)
+        for module, _ in touching:
+            counts[module] += 1
+        return counts
+
+    # -- pictures ---------------------------------------------------------------------
+    def render(self, width: int, height: int, target: np.ndarray, distance: float) -> np.ndarray:
+        p = self._require()
+        view = p.computeViewMatrixFromYawPitchRoll(
+            cameraTargetPosition=[float(x) for x in target], distance=distance, yaw=45.0, pitch=-25.0, roll=0.0,
+            upAxisIndex=2,
+        )
+        projection = p.computeProjectionMatrixFOV(fov=60.0, aspect=width / height, nearVal=0.01, farVal=20.0)
+        renderer = pybullet.ER_BULLET_HARDWARE_OPENGL if self.gui else pybullet.ER_TINY_RENDERER
+        _, _, rgba, _, _ = p.getCameraImage(width, height, view, projection, renderer=renderer)
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
