@@ -15,6 +15,8 @@ never folds onto itself and the env does not model it).
 from __future__ import annotations
 
 import math
+import os
+import sys
 from collections.abc import Sequence
 
 import numpy as np
@@ -89,6 +91,9 @@ class PyBulletSim:
 
     def _connect(self) -> BulletClient:
         if self._client is None:
+            if self.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+                # PyBullet's GUI calls exit() when it finds no X server; fail with a clear error instead.
+                raise RuntimeError("render_mode='human' needs a display (DISPLAY is unset); use 'rgb_array' headless")
             mode = pybullet.GUI if self.gui else pybullet.DIRECT
             self._client = BulletClient(connection_mode=mode)
             if self.gui:
@@ -264,7 +269,11 @@ class PyBulletSim:
     def render(self, width: int, height: int, target: np.ndarray, distance: float) -> np.ndarray:
         p = self._require()
         view = p.computeViewMatrixFromYawPitchRoll(
-            cameraTargetPosition=[float(x) for x in target], distance=distance, yaw=45.0, pitch=-25.0, roll=0.0,
+            cameraTargetPosition=[float(x) for x in target],
+            distance=distance,
+            yaw=45.0,
+            pitch=-25.0,
+            roll=0.0,
             upAxisIndex=2,
         )
         projection = p.computeProjectionMatrixFOV(fov=60.0, aspect=width / height, nearVal=0.01, farVal=20.0)

@@ -1,0 +1,617 @@
+"""The modular arm as a PettingZoo ParallelEnv: the one implementation of stepping,
+observations and reward that every other view (AEC, Gymnasium) reuses."""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from mdc_env.actuators import limit_velocity
+from mdc_env.arm import ArmSpec, ModuleSpec
+from mdc_env.kinematics import forward_kinematics, to_local
+from mdc_env.obstacles import Obstacle, link_obstacle_geometry, obstacle_arrays
+from mdc_env.scenarios import (
+    Episode,
+    Scenario,
+    _validate_obstacles,
+    make_scenario,
+    validate_failures,
+    validate_goal,
+    validate_joint_angles,
+)
+from mdc_env.sim import make_backend
+
+__all__ = ["ModularArmEnv", "EnvStateError", "OBSERVATION_FIELDS", "OBS", "DEFAULT_REWARD_WEIGHTS", "parallel_env"]
+
+
+class EnvStateError(ValueError, RuntimeError):
+    """The env was used in the wrong state (step before reset, after the episode ended, after close)."""
+
+
+#: Layout of every agent's flat observation: (name, size, unit, meaning).
+OBSERVATION_FIELDS: tuple[tuple[str, int, str, str], ...] = (
+    ("ee_position", 3, "m", "^iP_a: end effector relative to this module's joint, in its frame"),
+    ("goal_position", 3, "m", "^iP_d: goal relative to this module's joint, in its frame"),
+    ("joint_angles", 2, "rad", "own joint angles (θx, θy)"),
+    ("joint_velocities", 2, "rad/s", "own joint velocities (θx, θy)"),
+    ("proximity", 1, "0/1", "1 while an obstacle is within the sensor range of the link axis"),
+    ("obstacle_point", 3, "m", "nearest sensed obstacle surface point in this module's frame; 0 when idle"),
+    ("obstacle_distance", 1, "m", "link axis to nearest obstacle surface, clipped to [0, sensor_range]"),
+    ("healthy", 1, "0/1", "0 once this module has failed"),
+    ("hops_to_end_effector", 1, "count", "modules between this one and the end effector (0 = carries it)"),
+    ("link_length", 1, "m", "own link length"),
+)
+
+
+def _field_slices() -> dict[str, slice]:
+    out, start = {}, 0
+    for name, size, _, _ in OBSERVATION_FIELDS:
+        out[name] = slice(start, start + size)
+        start += size
+    return out
+
+
+#: Slices of the observation vector by field name, e.g. ``obs[OBS["goal_position"]]``.
+OBS: dict[str, slice] = _field_slices()
+OBS_DIM = sum(size for _, size, _, _ in OBSERVATION_FIELDS)
+
+#: Reward weights: ``reward = progress·(d_prev − d) + success·is_success − collision·contacts − action·mean(a²)``.
+DEFAULT_REWARD_WEIGHTS: dict[str, float] = {"progress": 10.0, "success": 2.0, "collision": 1.0, "action": 0.01}
+
+_OPTION_KEYS = ("joint_angles", "goal", "obstacles", "failures")
+
+
+@dataclass
+class _Readings:
+    """Everything measured or derived after a step, computed once."""
+
+    angles: np.ndarray  # (N, 2)
+    velocities: np.ndarray  # (N, 2)
+    rotations: np.ndarray  # (N, 3, 3)
+    origins: np.ndarray  # (N, 3)
+    end_effector: np.ndarray  # (3,)
+    distance: float
+    proximity: np.ndarray  # (N,) bool
+    obstacle_point: np.ndarray  # (N, 3) module frames
+    obstacle_distance: np.ndarray  # (N,) clipped to the sensor range
+    clearance: float  # arm surface to nearest obstacle surface (m), inf without obstacles
+    contacts: np.ndarray  # (N,) obstacles touched per module
+
+
+class ModularArmEnv(ParallelEnv):
+    """A modular hyper-redundant arm in which every module is an agent.
+
+    ## Description
+
+    The arm of Vittor, Willgoss and Furukawa (*Hyper-Redundant Manipulator Control
+    for Reconfigurability and Obstacle Avoidance*): N modules in series, each with
+    two revolute joints at its base (about local y, then local x) and a link along
+    its local z. Every module is an agent that sees only local data: the end
+    effector and the goal in its own frame (the paper's ^iP_a, ^iP_d), its own
+    joints, its proximity sensor, its health and its hop count from the end
+    effector. All modules share one team reward. Physics runs in PyBullet
+    (``backend="pybullet"``); positions are metres, angles radians, time seconds.
+
+    Module ``i``'s frame is ``F_i = F_{i−1} · Trans(0, 0, l_{i−1}) · Ry(θy_i) ·
+    Rx(θx_i)``, with ``F_{−1}`` the base frame; the end effector is ``(0, 0,
+    l_{N−1})`` in ``F_{N−1}``.
+
+    ## Agents
+
+    ``possible_agents = ["module_0", …, "module_{N-1}"]``: ``module_0`` is at the
+    base, ``module_{N-1}`` carries the end effector. All agents act every step and
+    leave together when the episode ends.
+
+    ## Action Space
+
+    Per agent ``Box(-1, 1, (2,), float32)``: commanded angular velocity of the
+    module's ``(θx, θy)`` joints as a fraction of its ``max_velocity``. The command
+    is then limited by the actuator model (:mod:`mdc_env.actuators`): speed,
+    acceleration (``max_acceleration``) and joint range (``±joint_limit``, braking
+    in time). Finite out-of-range values are clipped; NaN/inf, wrong shapes and
+    unknown agents raise ``ValueError``. **A missing agent commands zero velocity.**
+
+    ## Observation Space
+
+    Per agent a flat ``Box(float32)`` of 18 entries, identical for every agent and
+    morphology (so one network can be shared); see :data:`OBSERVATION_FIELDS` and
+    :data:`OBS`:
+
+    =====  ========================  =======  ====================================================
+    index  field                     unit     meaning
+    =====  ========================  =======  ====================================================
+    0–2    ``ee_position``           m        ^iP_a, end effector in the module's frame
+    3–5    ``goal_position``         m        ^iP_d, goal in the module's frame
+    6–7    ``joint_angles``          rad      own (θx, θy)
+    8–9    ``joint_velocities``      rad/s    own (θx, θy) rates
+    10     ``proximity``             0/1      obstacle within ``sensor_range`` of the link axis
+    11–13  ``obstacle_point``        m        nearest sensed obstacle point (module frame), 0 if idle
+    14     ``obstacle_distance``     m        axis → nearest obstacle surface, clipped to [0, range]
+    15     ``healthy``               0/1      0 after the module failed
+    16     ``hops_to_end_effector``  count    0 for the end-effector module, N−1 at the base
+    17     ``link_length``           m        own link length
+    =====  ========================  =======  ====================================================
+
+    ``state()`` is the global state: all joint angles (2N), velocities (2N), end
+    effector (3), goal (3), health (N), proximity flags (N), obstacle distances
+    (N) and link lengths (N), as ``float32``.
+
+    ## Rewards
+
+    One team reward for every agent, with terms in ``infos[agent]["reward_terms"]``:
+    ``progress = w_progress · (d_prev − d)`` (m of distance closed), ``success =
+    w_success · is_success``, ``collision = −w_collision · contacts``, ``action =
+    −w_action · mean(a²)``. Weights: :data:`DEFAULT_REWARD_WEIGHTS`, overridable by
+    ``reward_weights``.
+
+    ## Starting State
+
+    Sampled by the scenario (:mod:`mdc_env.scenarios`) from the reset seed, or set
+    exactly by ``reset(options={"joint_angles": (N, 2) rad, "goal": (3,) m,
+    "obstacles": [...], "failures": [(module, time_s), ...]})``. Joint velocities
+    start at zero. A start pose whose links penetrate an obstacle is rejected with
+    ``ValueError``.
+
+    ## Episode End
+
+    Termination when the end effector is within ``success_tolerance`` of the goal
+    (if ``terminate_on_success``); truncation after ``max_cycles`` steps.
+
+    ## Info
+
+    Every agent's ``infos`` holds ``end_effector`` (world m), ``goal`` (world m),
+    ``distance`` (m), ``is_success``, ``collisions`` (arm–obstacle contacts this
+    step), ``min_clearance`` (m, arm surface to nearest obstacle surface; ``inf``
+    without obstacles), ``time`` (s), ``saturated_joints`` (joints at their range
+    limit), ``failed_modules``, ``reward_terms``, and its own ``proximity`` and
+    ``healthy``.
+
+    ## Arguments
+
+    ===========================  ===============  ============================================
+    argument                     default          meaning
+    ===========================  ===============  ============================================
+    ``scenario``                 ``paper_reach``  name from :data:`mdc_env.SCENARIOS` or a Scenario
+    ``num_modules``/``module``   scenario's       uniform arm override
+    ``modules``                  scenario's       exact module specs, base → end effector
+    ``goal``/``obstacles``       scenario's       fixed goal (m) / obstacle list
+    ``failures``                 scenario's       ``[(module_index, time_s), …]``
+    ``max_cycles``               scenario's       steps before truncation
+    ``success_tolerance``        0.01 m           success distance
+    ``terminate_on_success``     ``True``         end the episode on success
+    ``reward_weights``           see Rewards      dict overriding some weights
+    ``control_dt``               0.1 s            one step of the env
+    ``physics_dt``               0.01 s           PyBullet time step
+    ``solver_iterations``        50               PyBullet solver iterations
+    ``render_mode``              ``None``         ``"rgb_array"`` or ``"human"`` (GUI)
+    ``render_size``              (320, 240)       rgb_array frame width, height
+    ``backend``                  ``"pybullet"``   physics backend
+    ===========================  ===============  ============================================
+
+    ## Version History
+
+    * v0: initial release.
+    """
+
+    metadata = {
+        "name": "modular_arm_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper_reach",
+        *,
+        num_modules: int | None = None,
+        module: ModuleSpec | None = None,
+        modules: tuple[ModuleSpec, ...] | None = None,
+        goal: object = None,
+        obstacles: tuple[Obstacle, ...] | None = None,
+        failures: tuple[tuple[int, float], ...] | None = None,
+        max_cycles: int | None = None,
+        success_tolerance: float | None = None,
+        terminate_on_success: bool = True,
+        reward_weights: Mapping[str, float] | None = None,
+        control_dt: float = 0.1,
+        physics_dt: float = 0.01,
+        solver_iterations: int = 50,
+        render_mode: str | None = None,
+        render_size: tuple[int, int] = (320, 240),
+        backend: str = "pybullet",
+    ) -> None:
+        overrides = dict(
+            num_modules=num_modules,
+            module=module,
+            modules=modules,
+            goal=goal,
+            obstacles=obstacles,
+            failures=failures,
+            max_cycles=max_cycles,
+            success_tolerance=success_tolerance,
+        )
+        if isinstance(scenario, Scenario):
+            if any(v is not None for v in overrides.values()):
+                raise ValueError("pass overrides with a scenario name, not with a Scenario instance")
+            self.scenario = scenario
+        else:
+            self.scenario = make_scenario(scenario, **overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        if not isinstance(control_dt, numbers.Real) or not 0 < control_dt < math.inf:
+            raise ValueError(f"control_dt must be a positive time in seconds, got {control_dt!r}")
+        self.render_mode = render_mode
+        self.render_size = (int(render_size[0]), int(render_size[1]))
+        self.terminate_on_success = bool(terminate_on_success)
+        self.reward_weights = self._check_weights(reward_weights)
+        self.max_cycles = self.scenario.max_cycles
+        self.success_tolerance = self.scenario.success_tolerance
+        self.backend_name = backend
+        self._sim = make_backend(
+            backend,
+            control_dt=float(control_dt),
+            physics_dt=float(physics_dt),
+            solver_iterations=int(solver_iterations),
+            gui=render_mode == "human",
+        )
+        self.control_dt = float(control_dt)
+
+        arm = self.scenario.arm
+        self.possible_agents = [f"module_{i}" for i in range(arm.num_modules)]
+        self.agents: list[str] = []
+        self._agent_index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
+        low = self._observation_space.low.copy()
+        high = self._observation_space.high.copy()
+        low[OBS["joint_angles"]], high[OBS["joint_angles"]] = -math.pi, math.pi
+        for name in ("proximity", "healthy"):
+            low[OBS[name]], high[OBS[name]] = 0.0, 1.0
+        for name in ("obstacle_distance", "hops_to_end_effector", "link_length"):
+            low[OBS[name]] = 0.0
+        self._observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        n = arm.num_modules
+        self.state_space = spaces.Box(-np.inf, np.inf, (8 * n + 6,), np.float32)
+
+        self._np_random: np.random.Generator | None = None
+        self._np_random_seed: int | None = None
+        self._episode: Episode | None = None
+        self._arm: ArmSpec = arm
+        self._readings: _Readings | None = None
+        self._healthy = np.ones(n, dtype=bool)
+        self._cycle = 0
+        self._closed = False
+        self._set_arm_constants(arm)
+
+    # -- construction helpers -------------------------------------------------------
+    @staticmethod
+    def _check_weights(weights: Mapping[str, float] | None) -> dict[str, float]:
+        merged = dict(DEFAULT_REWARD_WEIGHTS)
+        if weights is None:
+            return merged
+        if not isinstance(weights, Mapping):
+            raise TypeError(f"reward_weights must be a dict, got {weights!r}")
+        for key, value in weights.items():
+            if key not in merged:
+                raise ValueError(f"reward_weights key must be one of {tuple(merged)}, got {key!r}")
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+                raise ValueError(f"reward_weights[{key!r}] must be a finite number, got {value!r}")
+            merged[key] = float(value)
+        return merged
+
+    def _set_arm_constants(self, arm: ArmSpec) -> None:
+        self._arm = arm
+        self._lengths = arm.lengths
+        self._radii = arm.column("radius")
+        self._sensor_range = arm.column("sensor_range")
+        self._limits = arm.column("joint_limit")[:, None]
+        self._max_velocity = arm.column("max_velocity")[:, None]
+        self._max_acceleration = arm.column("max_acceleration")[:, None]
+        self._base_rotation = arm.base_rotation
+        self._base_position = np.array(arm.base_position)
+        n = arm.num_modules
+        self._hops = np.arange(n - 1, -1, -1, dtype=float)
+
+    # -- PettingZoo API ---------------------------------------------------------------
+    # Both return the same object every call (PettingZoo requires it); no method cache,
+    # which would keep every env alive.
+    def observation_space(self, agent: str) -> spaces.Box:
+        self._index_of(agent)
+        return self._observation_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        self._index_of(agent)
+        return self._action_space
+
+    def _index_of(self, agent: object) -> int:
+        try:
+            return self._agent_index[agent]  # type: ignore[index]
+        except (KeyError, TypeError):
+            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}") from None
+
+    @property
+    def arm(self) -> ArmSpec:
+        """The arm in use."""
+        return self._arm
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        if self._np_random is None:
+            self._np_random, self._np_random_seed = seeding.np_random()
+        return self._np_random
+
+    @property
+    def episode(self) -> Episode:
+        """The current episode's start pose, goal, obstacles and failures."""
+        if self._episode is None:
+            raise EnvStateError("no episode yet: call reset() first")
+        return self._episode
+
+    @property
+    def time(self) -> float:
+        """Simulated time since reset (s)."""
+        return self._cycle * self.control_dt
+
+    def reset(self, seed: int | None = None, options: Mapping[str, Any] | None = None):
+        if self._closed:
+            raise EnvStateError("the env is closed; make a new one")
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+                raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+            self._np_random, self._np_random_seed = seeding.np_random(int(seed))
+        episode = self.scenario.sample(self.np_random)
+        episode = self._apply_options(episode, options)
+        self._check_start_clear(episode)
+        self._episode = episode
+        self._sim.build(self._arm, episode.obstacles)
+        self._obstacles = obstacle_arrays(episode.obstacles)
+        self._sim.set_joint_state(episode.joint_angles, np.zeros_like(episode.joint_angles))
+        self._cycle = 0
+        self._healthy = self._health_at(0.0)
+        self.agents = list(self.possible_agents)
+        self._readings = self._read()
+        terms = dict.fromkeys(self.reward_weights, 0.0)
+        return self._observations(), self._infos(terms)
+
+    def _apply_options(self, episode: Episode, options: Mapping[str, Any] | None) -> Episode:
+        if options is None:
+            return episode
+        if not isinstance(options, Mapping):
+            raise TypeError(f"options must be a dict or None, got {options!r}")
+        unknown = sorted(set(options) - set(_OPTION_KEYS))
+        if unknown:
+            gymnasium.logger.warn(f"reset options {unknown} are ignored; known options are {_OPTION_KEYS}")
+        changes: dict[str, Any] = {}
+        if options.get("joint_angles") is not None:
+            changes["joint_angles"] = validate_joint_angles(options["joint_angles"], self._arm)
+        if options.get("goal") is not None:
+            changes["goal"] = validate_goal(options["goal"])
+        if options.get("obstacles") is not None:
+            changes["obstacles"] = _validate_obstacles(options["obstacles"])
+        if options.get("failures") is not None:
+            changes["failures"] = validate_failures(options["failures"], self._arm.num_modules)
+        return replace(episode, **changes)
+
+    def _check_start_clear(self, episode: Episode) -> None:
+        if not episode.obstacles:
+            return
+        rot, origins, _ = forward_kinematics(
+            episode.joint_angles, self._lengths, self._base_rotation, self._base_position
+        )
+        tips = origins + rot[:, :, 2] * self._lengths[:, None]
+        gap = link_obstacle_geometry(origins, tips, obstacle_arrays(episode.obstacles))[0] - self._radii[:, None]
+        if np.any(gap < 0.0):
+            i, j = map(int, np.argwhere(gap < 0.0)[0])
+            raise ValueError(
+                f"start pose rejected: module {i}'s link penetrates obstacle {j} by {-gap[i, j] * 1000:.1f} mm"
+            )
+
+    def _health_at(self, time_s: float) -> np.ndarray:
+        healthy = np.ones(self._arm.num_modules, dtype=bool)
+        for index, fail_time in self.episode.failures:
+            if fail_time <= time_s + 1e-9:
+                healthy[index] = False
+        return healthy
+
+    def step(self, actions: Mapping[str, Any]):
+        self._check_can_step()
+        command = self._parse_actions(actions)
+        readings = self._readings
+        assert readings is not None
+        self._healthy = self._health_at(self.time)
+        velocities = limit_velocity(
+            command * self._max_velocity,
+            readings.angles,
+            readings.velocities,
+            self._limits,
+            self._max_velocity,
+            self._max_acceleration,
+            self.control_dt,
+            self._healthy,
+        )
+        self._sim.step(velocities, ~self._healthy)
+        self._cycle += 1
+        previous_distance = readings.distance
+        self._readings = readings = self._read()
+        self._healthy = self._health_at(self.time)
+
+        success = readings.distance <= self.success_tolerance
+        w = self.reward_weights
+        terms = {
+            "progress": w["progress"] * (previous_distance - readings.distance),
+            "success": w["success"] * float(success),
+            "collision": -w["collision"] * float(readings.contacts.sum()),
+            "action": -w["action"] * float(np.mean(command * command)),
+        }
+        reward = float(sum(terms.values()))
+        terminated = success and self.terminate_on_success
+        truncated = self._cycle >= self.max_cycles and not terminated
+        observations = self._observations()
+        infos = self._infos(terms)
+        agents = self.agents
+        rewards = dict.fromkeys(agents, reward)
+        terminations = dict.fromkeys(agents, terminated)
+        truncations = dict.fromkeys(agents, truncated)
+        if terminated or truncated:
+            self.agents = []
+        return observations, rewards, terminations, truncations, infos
+
+    def _check_can_step(self) -> None:
+        if self._closed:
+            raise EnvStateError("the env is closed; make a new one")
+        if self._episode is None:
+            raise EnvStateError("step() called before reset()")
+        if not self.agents:
+            raise EnvStateError("the episode has ended; call reset() before step()")
+
+    def _parse_actions(self, actions: Mapping[str, Any]) -> np.ndarray:
+        if not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a dict mapping agent names to arrays of shape (2,), got {actions!r}")
+        command = np.zeros((self._arm.num_modules, 2))
+        for agent, action in actions.items():
+            index = self._index_of(agent)
+            try:
+                value = np.asarray(action, dtype=float)
+            except (TypeError, ValueError):
+                raise TypeError(f"action of {agent} must be a numeric array of shape (2,), got {action!r}") from None
+            if value.shape != (2,):
+                raise ValueError(f"action of {agent} must have shape (2,) = (θx, θy) rates, got shape {value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"action of {agent} must be finite, got {value.tolist()}")
+            command[index] = value
+        return np.clip(command, -1.0, 1.0)
+
+    # -- measurement ------------------------------------------------------------------
+    def _read(self) -> _Readings:
+        angles, velocities = self._sim.joint_state()
+        rot, origins, ee = forward_kinematics(angles, self._lengths, self._base_rotation, self._base_position)
+        goal = self.episode.goal
+        n = self._arm.num_modules
+        proximity = np.zeros(n, dtype=bool)
+        obstacle_point = np.zeros((n, 3))
+        obstacle_distance = self._sensor_range.copy()
+        clearance = math.inf
+        if len(self._obstacles):
+            tips = origins + rot[:, :, 2] * self._lengths[:, None]
+            axis_distance, _, surface = link_obstacle_geometry(origins, tips, self._obstacles)
+            nearest = np.argmin(axis_distance, axis=1)
+            rows = np.arange(n)
+            distance = axis_distance[rows, nearest]
+            proximity = distance <= self._sensor_range
+            local = np.einsum("nji,nj->ni", rot, surface[rows, nearest] - origins)
+            obstacle_point = np.where(proximity[:, None], local, 0.0)
+            obstacle_distance = np.clip(distance, 0.0, self._sensor_range)
+            clearance = float(np.min(distance - self._radii))
+        return _Readings(
+            angles=angles,
+            velocities=velocities,
+            rotations=rot,
+            origins=origins,
+            end_effector=ee,
+            distance=float(np.linalg.norm(goal - ee)),
+            proximity=proximity,
+            obstacle_point=obstacle_point,
+            obstacle_distance=obstacle_distance,
+            clearance=clearance,
+            contacts=self._sim.contacts(),
+        )
+
+    def _observation_matrix(self) -> np.ndarray:
+        r = self._readings
+        assert r is not None
+        local = to_local(r.rotations, r.origins, np.stack([r.end_effector, self.episode.goal]))  # (2, N, 3)
+        obs = np.empty((self._arm.num_modules, OBS_DIM), dtype=np.float32)
+        obs[:, OBS["ee_position"]] = local[0]
+        obs[:, OBS["goal_position"]] = local[1]
+        obs[:, OBS["joint_angles"]] = r.angles
+        obs[:, OBS["joint_velocities"]] = r.velocities
+        obs[:, OBS["proximity"]] = r.proximity[:, None]
+        obs[:, OBS["obstacle_point"]] = r.obstacle_point
+        obs[:, OBS["obstacle_distance"]] = r.obstacle_distance[:, None]
+        obs[:, OBS["healthy"]] = self._healthy[:, None]
+        obs[:, OBS["hops_to_end_effector"]] = self._hops[:, None]
+        obs[:, OBS["link_length"]] = self._lengths[:, None]
+        return obs
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        obs = self._observation_matrix()
+        return {agent: obs[i] for i, agent in enumerate(self.possible_agents)}
+
+    def _infos(self, terms: dict[str, float]) -> dict[str, dict[str, Any]]:
+        r = self._readings
+        assert r is not None
+        shared = {
+            "end_effector": r.end_effector.copy(),
+            "goal": self.episode.goal.copy(),
+            "distance": r.distance,
+            "is_success": bool(r.distance <= self.success_tolerance),
+            "collisions": int(r.contacts.sum()),
+            "min_clearance": r.clearance,
+            "time": self.time,
+            "saturated_joints": int(np.count_nonzero(np.abs(r.angles) >= self._limits - 1e-6)),
+            "failed_modules": int(np.count_nonzero(~self._healthy)),
+            "reward_terms": terms,
+        }
+        return {
+            agent: {**shared, "proximity": bool(r.proximity[i]), "healthy": bool(self._healthy[i])}
+            for i, agent in enumerate(self.possible_agents)
+        }
+
+    def state(self) -> np.ndarray:
+        r = self._readings
+        if r is None:
+            raise EnvStateError("state() called before reset()")
+        return np.concatenate(
+            [
+                r.angles.ravel(),
+                r.velocities.ravel(),
+                r.end_effector,
+                self.episode.goal,
+                self._healthy.astype(float),
+                r.proximity.astype(float),
+                r.obstacle_distance,
+                self._lengths,
+            ]
+        ).astype(np.float32)
+
+    # -- rendering and lifecycle -------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array' or 'human'")
+            return None
+        if self._closed:
+            raise EnvStateError("the env is closed; make a new one")
+        if self._readings is None:
+            raise EnvStateError("render() called before reset()")
+        if self.render_mode == "human":
+            return None
+        width, height = self.render_size
+        target = (self._base_position + self.episode.goal) / 2
+        return self._sim.render(width, height, target, distance=1.6 * self._arm.reach + 0.3)
+
+    def close(self) -> None:
+        if not self._closed:
+            self._sim.close()
+            self._closed = True
+            self.agents = []
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        # The physics world is not picklable; a copy starts fresh and needs reset().
+        state.update(_readings=None, _episode=None, agents=[], _cycle=0)
+        return state
+
+
+def parallel_env(**kwargs: Any) -> ModularArmEnv:
+    """The modular arm as a PettingZoo ``ParallelEnv``; keyword arguments as :class:`ModularArmEnv`."""
+    return ModularArmEnv(**kwargs)
