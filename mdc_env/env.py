@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import gymnasium
@@ -15,9 +15,11 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from mdc_env import core
 from mdc_env.actuators import limit_velocity
 from mdc_env.arm import ArmSpec, ModuleSpec
-from mdc_env.kinematics import forward_kinematics, to_local
+from mdc_env.core import DEFAULT_REWARD_WEIGHTS, OBS, OBS_DIM, OBSERVATION_FIELDS, ArmConstants, BatchObstacles
+from mdc_env.kinematics import forward_kinematics
 from mdc_env.obstacles import Obstacle, link_obstacle_geometry, obstacle_arrays
 from mdc_env.scenarios import (
     Episode,
@@ -37,54 +39,10 @@ class EnvStateError(ValueError, RuntimeError):
     """The env was used in the wrong state (step before reset, after the episode ended, after close)."""
 
 
-#: Layout of every agent's flat observation: (name, size, unit, meaning).
-OBSERVATION_FIELDS: tuple[tuple[str, int, str, str], ...] = (
-    ("ee_position", 3, "m", "^iP_a: end effector relative to this module's joint, in its frame"),
-    ("goal_position", 3, "m", "^iP_d: goal relative to this module's joint, in its frame"),
-    ("joint_angles", 2, "rad", "own joint angles (θx, θy)"),
-    ("joint_velocities", 2, "rad/s", "own joint velocities (θx, θy)"),
-    ("proximity", 1, "0/1", "1 while an obstacle is within the sensor range of the link axis"),
-    ("obstacle_point", 3, "m", "nearest sensed obstacle surface point in this module's frame; 0 when idle"),
-    ("obstacle_distance", 1, "m", "link axis to nearest obstacle surface, clipped to [0, sensor_range]"),
-    ("healthy", 1, "0/1", "0 once this module has failed"),
-    ("hops_to_end_effector", 1, "count", "modules between this one and the end effector (0 = carries it)"),
-    ("link_length", 1, "m", "own link length"),
-)
-
-
-def _field_slices() -> dict[str, slice]:
-    out, start = {}, 0
-    for name, size, _, _ in OBSERVATION_FIELDS:
-        out[name] = slice(start, start + size)
-        start += size
-    return out
-
-
-#: Slices of the observation vector by field name, e.g. ``obs[OBS["goal_position"]]``.
-OBS: dict[str, slice] = _field_slices()
-OBS_DIM = sum(size for _, size, _, _ in OBSERVATION_FIELDS)
-
-#: Reward weights: ``reward = progress·(d_prev − d) + success·is_success − collision·contacts − action·mean(a²)``.
-DEFAULT_REWARD_WEIGHTS: dict[str, float] = {"progress": 10.0, "success": 2.0, "collision": 1.0, "action": 0.01}
+# OBSERVATION_FIELDS, OBS, OBS_DIM and DEFAULT_REWARD_WEIGHTS live in mdc_env.core (shared with the
+# vectorized env) and are re-exported here.
 
 _OPTION_KEYS = ("joint_angles", "goal", "obstacles", "failures")
-
-
-@dataclass
-class _Readings:
-    """Everything measured or derived after a step, computed once."""
-
-    angles: np.ndarray  # (N, 2)
-    velocities: np.ndarray  # (N, 2)
-    rotations: np.ndarray  # (N, 3, 3)
-    origins: np.ndarray  # (N, 3)
-    end_effector: np.ndarray  # (3,)
-    distance: float
-    proximity: np.ndarray  # (N,) bool
-    obstacle_point: np.ndarray  # (N, 3) module frames
-    obstacle_distance: np.ndarray  # (N,) clipped to the sensor range
-    clearance: float  # arm surface to nearest obstacle surface (m), inf without obstacles
-    contacts: np.ndarray  # (N,) obstacles touched per module
 
 
 class ModularArmEnv(ParallelEnv):
@@ -270,6 +228,7 @@ class ModularArmEnv(ParallelEnv):
         self.possible_agents = [f"module_{i}" for i in range(arm.num_modules)]
         self.agents: list[str] = []
         self._agent_index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._agent_set = frozenset(self.possible_agents)
         self._observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
         low = self._observation_space.low.copy()
         high = self._observation_space.high.copy()
@@ -287,7 +246,7 @@ class ModularArmEnv(ParallelEnv):
         self._np_random_seed: int | None = None
         self._episode: Episode | None = None
         self._arm: ArmSpec = arm
-        self._readings: _Readings | None = None
+        self._readings: core.Readings | None = None  # batch of one arm
         self._healthy = np.ones(n, dtype=bool)
         self._cycle = 0
         self._closed = False
@@ -319,8 +278,8 @@ class ModularArmEnv(ParallelEnv):
         self._max_acceleration = arm.column("max_acceleration")[:, None]
         self._base_rotation = arm.base_rotation
         self._base_position = np.array(arm.base_position)
-        n = arm.num_modules
-        self._hops = np.arange(n - 1, -1, -1, dtype=float)
+        self._constants = ArmConstants.from_arm(arm)
+        self._hops = self._constants.hops
 
     # -- PettingZoo API ---------------------------------------------------------------
     # Both return the same object every call (PettingZoo requires it); no method cache,
@@ -374,7 +333,9 @@ class ModularArmEnv(ParallelEnv):
         self._check_start_clear(episode)
         self._episode = episode
         self._sim.build(self._arm, episode.obstacles)
-        self._obstacles = obstacle_arrays(episode.obstacles)
+        self._obstacles = BatchObstacles.from_lists([episode.obstacles])
+        self._goal = episode.goal[None]  # (1, 3): the batch of one the core functions take
+        self._fail_times = core.failure_times(episode.failures, self._arm.num_modules)[None]
         self._sim.set_joint_state(episode.joint_angles, np.zeros_like(episode.joint_angles))
         self._cycle = 0
         self._healthy = self._health_at(0.0)
@@ -417,11 +378,8 @@ class ModularArmEnv(ParallelEnv):
             )
 
     def _health_at(self, time_s: float) -> np.ndarray:
-        healthy = np.ones(self._arm.num_modules, dtype=bool)
-        for index, fail_time in self.episode.failures:
-            if fail_time <= time_s + 1e-9:
-                healthy[index] = False
-        return healthy
+        """``(N,)`` health at ``time_s`` (s): a module is failed from its failure time on."""
+        return core.healthy_at(self._fail_times, time_s)[0]
 
     def step(self, actions: Mapping[str, Any]):
         self._check_can_step()
@@ -431,8 +389,8 @@ class ModularArmEnv(ParallelEnv):
         self._healthy = self._health_at(self.time)
         velocities = limit_velocity(
             command * self._max_velocity,
-            readings.angles,
-            readings.velocities,
+            readings.angles[0],
+            readings.velocities[0],
             self._limits,
             self._max_velocity,
             self._max_acceleration,
@@ -445,15 +403,12 @@ class ModularArmEnv(ParallelEnv):
         self._readings = readings = self._read()
         self._healthy = self._health_at(self.time)
 
-        success = readings.distance <= self.success_tolerance
-        w = self.reward_weights
-        terms = {
-            "progress": w["progress"] * (previous_distance - readings.distance),
-            "success": w["success"] * float(success),
-            "collision": -w["collision"] * float(readings.contacts.sum()),
-            "action": -w["action"] * float(np.mean(command * command)),
-        }
-        reward = float(sum(terms.values()))
+        batch_terms, batch_reward, batch_success = core.reward_terms(
+            previous_distance, readings, command[None], self.reward_weights, self.success_tolerance
+        )
+        terms = {name: float(value[0]) for name, value in batch_terms.items()}
+        reward = float(batch_reward[0])
+        success = bool(batch_success[0])
         terminated = success and self.terminate_on_success
         truncated = self._cycle >= self.max_cycles and not terminated
         observations = self._observations()
@@ -477,6 +432,14 @@ class ModularArmEnv(ParallelEnv):
     def _parse_actions(self, actions: Mapping[str, Any]) -> np.ndarray:
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict mapping agent names to arrays of shape (2,), got {actions!r}")
+        if actions.keys() == self._agent_set:
+            # Fast path (every agent acted, all well-formed): one array conversion instead of N.
+            try:
+                command = np.array([actions[agent] for agent in self.possible_agents], dtype=float)
+            except (TypeError, ValueError):
+                command = None
+            if command is not None and command.shape == (self._arm.num_modules, 2) and np.isfinite(command).all():
+                return np.minimum(np.maximum(command, -1.0), 1.0)
         command = np.zeros((self._arm.num_modules, 2))
         for agent, action in actions.items():
             index = self._index_of(agent)
@@ -492,56 +455,15 @@ class ModularArmEnv(ParallelEnv):
         return np.clip(command, -1.0, 1.0)
 
     # -- measurement ------------------------------------------------------------------
-    def _read(self) -> _Readings:
+    def _read(self) -> core.Readings:
         angles, velocities = self._sim.joint_state()
-        rot, origins, ee = forward_kinematics(angles, self._lengths, self._base_rotation, self._base_position)
-        goal = self.episode.goal
-        n = self._arm.num_modules
-        proximity = np.zeros(n, dtype=bool)
-        obstacle_point = np.zeros((n, 3))
-        obstacle_distance = self._sensor_range.copy()
-        clearance = math.inf
-        if len(self._obstacles):
-            tips = origins + rot[:, :, 2] * self._lengths[:, None]
-            axis_distance, _, surface = link_obstacle_geometry(origins, tips, self._obstacles)
-            nearest = np.argmin(axis_distance, axis=1)
-            rows = np.arange(n)
-            distance = axis_distance[rows, nearest]
-            proximity = distance <= self._sensor_range
-            local = np.einsum("nji,nj->ni", rot, surface[rows, nearest] - origins)
-            obstacle_point = np.where(proximity[:, None], local, 0.0)
-            obstacle_distance = np.clip(distance, 0.0, self._sensor_range)
-            clearance = float(np.min(distance - self._radii))
-        return _Readings(
-            angles=angles,
-            velocities=velocities,
-            rotations=rot,
-            origins=origins,
-            end_effector=ee,
-            distance=float(np.linalg.norm(goal - ee)),
-            proximity=proximity,
-            obstacle_point=obstacle_point,
-            obstacle_distance=obstacle_distance,
-            clearance=clearance,
-            contacts=self._sim.contacts(),
-        )
+        contacts = self._sim.contacts()
+        return core.read(angles[None], velocities[None], contacts[None], self._goal, self._constants, self._obstacles)
 
     def _observation_matrix(self) -> np.ndarray:
         r = self._readings
         assert r is not None
-        local = to_local(r.rotations, r.origins, np.stack([r.end_effector, self.episode.goal]))  # (2, N, 3)
-        obs = np.empty((self._arm.num_modules, OBS_DIM), dtype=np.float32)
-        obs[:, OBS["ee_position"]] = local[0]
-        obs[:, OBS["goal_position"]] = local[1]
-        obs[:, OBS["joint_angles"]] = r.angles
-        obs[:, OBS["joint_velocities"]] = r.velocities
-        obs[:, OBS["proximity"]] = r.proximity[:, None]
-        obs[:, OBS["obstacle_point"]] = r.obstacle_point
-        obs[:, OBS["obstacle_distance"]] = r.obstacle_distance[:, None]
-        obs[:, OBS["healthy"]] = self._healthy[:, None]
-        obs[:, OBS["hops_to_end_effector"]] = self._hops[:, None]
-        obs[:, OBS["link_length"]] = self._lengths[:, None]
-        return obs
+        return core.observation_matrix(r, self._goal, self._healthy[None], self._constants)[0]
 
     def _observations(self) -> dict[str, np.ndarray]:
         obs = self._observation_matrix()
@@ -550,20 +472,23 @@ class ModularArmEnv(ParallelEnv):
     def _infos(self, terms: dict[str, float]) -> dict[str, dict[str, Any]]:
         r = self._readings
         assert r is not None
+        distance = float(r.distance[0])
         shared = {
-            "end_effector": r.end_effector.copy(),
+            "end_effector": r.end_effector[0].copy(),
             "goal": self.episode.goal.copy(),
-            "distance": r.distance,
-            "is_success": bool(r.distance <= self.success_tolerance),
-            "collisions": int(r.contacts.sum()),
-            "min_clearance": r.clearance,
+            "distance": distance,
+            "is_success": distance <= self.success_tolerance,
+            "collisions": int(r.contacts[0].sum()),
+            "min_clearance": float(r.clearance[0]),
             "time": self.time,
-            "saturated_joints": int(np.count_nonzero(np.abs(r.angles) >= self._limits - 1e-6)),
+            "saturated_joints": int(core.saturated_joints(r.angles, self._constants)[0]),
             "failed_modules": int(np.count_nonzero(~self._healthy)),
             "reward_terms": terms,
         }
+        proximity = r.proximity[0].tolist()
+        healthy = self._healthy.tolist()
         return {
-            agent: {**shared, "proximity": bool(r.proximity[i]), "healthy": bool(self._healthy[i])}
+            agent: {**shared, "proximity": proximity[i], "healthy": healthy[i]}
             for i, agent in enumerate(self.possible_agents)
         }
 
@@ -571,18 +496,7 @@ class ModularArmEnv(ParallelEnv):
         r = self._readings
         if r is None:
             raise EnvStateError("state() called before reset()")
-        return np.concatenate(
-            [
-                r.angles.ravel(),
-                r.velocities.ravel(),
-                r.end_effector,
-                self.episode.goal,
-                self._healthy.astype(float),
-                r.proximity.astype(float),
-                r.obstacle_distance,
-                self._lengths,
-            ]
-        ).astype(np.float32)
+        return core.global_state(r, self._goal, self._healthy[None], self._constants)[0]
 
     # -- rendering and lifecycle -------------------------------------------------------
     def render(self) -> np.ndarray | None:

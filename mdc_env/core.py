@@ -1,0 +1,417 @@
+"""The env's pure computations, batched: readings, observations, rewards and the global state.
+
+Every function takes arrays with a leading batch dimension ``B`` (arms) and returns
+arrays with it, so the same code serves the single PyBullet env (``B = 1``) and the
+vectorized kinematic env (:mod:`mdc_env.vector`, ``B`` arms at once). Nothing here
+touches a physics engine or keeps state.
+
+Shapes: ``N`` modules per arm, ``M`` obstacles per arm (arms with fewer obstacles are
+padded; see :class:`BatchObstacles`). Units are SI: metres, radians, seconds.
+
+The hot path is written for small arrays, where numpy's per-call overhead (≈1 µs)
+dominates the arithmetic: constants are precomputed once per arm or episode, the
+segment distance uses matrix products instead of ``(B, N, M, 3)`` temporaries where
+it can, and ``np.minimum``/``np.maximum`` replace the slower ``np.clip``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mdc_env.arm import ArmSpec
+from mdc_env.obstacles import Obstacle, obstacle_arrays
+
+__all__ = [
+    "ArmConstants",
+    "BatchObstacles",
+    "Readings",
+    "OBSERVATION_FIELDS",
+    "OBS",
+    "OBS_DIM",
+    "DEFAULT_REWARD_WEIGHTS",
+    "frames",
+    "failure_times",
+    "healthy_at",
+    "link_gaps",
+    "read",
+    "observation_matrix",
+    "reward_terms",
+    "global_state",
+    "saturated_joints",
+]
+
+#: Layout of every agent's flat observation: (name, size, unit, meaning).
+OBSERVATION_FIELDS: tuple[tuple[str, int, str, str], ...] = (
+    ("ee_position", 3, "m", "^iP_a: end effector relative to this module's joint, in its frame"),
+    ("goal_position", 3, "m", "^iP_d: goal relative to this module's joint, in its frame"),
+    ("joint_angles", 2, "rad", "own joint angles (θx, θy)"),
+    ("joint_velocities", 2, "rad/s", "own joint velocities (θx, θy)"),
+    ("proximity", 1, "0/1", "1 while an obstacle is within the sensor range of the link axis"),
+    ("obstacle_point", 3, "m", "nearest sensed obstacle surface point in this module's frame; 0 when idle"),
+    ("obstacle_distance", 1, "m", "link axis to nearest obstacle surface, clipped to [0, sensor_range]"),
+    ("healthy", 1, "0/1", "0 once this module has failed"),
+    ("hops_to_end_effector", 1, "count", "modules between this one and the end effector (0 = carries it)"),
+    ("link_length", 1, "m", "own link length"),
+)
+
+
+def _field_slices() -> dict[str, slice]:
+    out, start = {}, 0
+    for name, size, _, _ in OBSERVATION_FIELDS:
+        out[name] = slice(start, start + size)
+        start += size
+    return out
+
+
+#: Slices of the observation vector by field name, e.g. ``obs[OBS["goal_position"]]``.
+OBS: dict[str, slice] = _field_slices()
+OBS_DIM = sum(size for _, size, _, _ in OBSERVATION_FIELDS)
+
+#: Reward weights: ``reward = progress·(d_prev − d) + success·is_success − collision·contacts − action·mean(a²)``.
+DEFAULT_REWARD_WEIGHTS: dict[str, float] = {"progress": 10.0, "success": 2.0, "collision": 1.0, "action": 0.01}
+
+#: Tolerance (rad) under which a joint counts as sitting at its range limit.
+_SATURATION_TOLERANCE = 1e-6
+#: Where padding obstacles sit (m): far enough never to be sensed, finite to keep the arithmetic clean.
+_FAR = 1e6
+
+
+@dataclass(frozen=True)
+class ArmConstants:
+    """Per-module constants of one arm, precomputed once (all ``(N,)`` unless noted)."""
+
+    num_modules: int
+    lengths: np.ndarray  # m
+    radii: np.ndarray  # m
+    sensor_range: np.ndarray  # m
+    joint_limit: np.ndarray  # (N, 1) rad
+    max_velocity: np.ndarray  # (N, 1) rad/s
+    max_acceleration: np.ndarray  # (N, 1) rad/s²
+    base_rotation: np.ndarray  # (3, 3)
+    base_position: np.ndarray  # (3,) m
+    hops: np.ndarray  # modules between each module and the end effector
+    observation_constants: np.ndarray  # (N, OBS_DIM) float32: hops and link length filled in, zeros elsewhere
+
+    @classmethod
+    def from_arm(cls, arm: ArmSpec) -> ArmConstants:
+        n = arm.num_modules
+        lengths = arm.lengths
+        hops = np.arange(n - 1, -1, -1, dtype=float)
+        constants = np.zeros((n, OBS_DIM), dtype=np.float32)
+        constants[:, OBS["hops_to_end_effector"]] = hops[:, None]
+        constants[:, OBS["link_length"]] = lengths[:, None]
+        return cls(
+            num_modules=n,
+            lengths=lengths,
+            radii=arm.column("radius"),
+            sensor_range=arm.column("sensor_range"),
+            joint_limit=arm.column("joint_limit")[:, None],
+            max_velocity=arm.column("max_velocity")[:, None],
+            max_acceleration=arm.column("max_acceleration")[:, None],
+            base_rotation=arm.base_rotation,
+            base_position=np.array(arm.base_position, dtype=float),
+            hops=hops,
+            observation_constants=constants,
+        )
+
+
+@dataclass(frozen=True)
+class BatchObstacles:
+    """Obstacles of ``B`` arms, padded to a common count ``M``.
+
+    ``starts``/``ends`` ``(B, M, 3)`` world m, ``radii`` ``(B, M)`` m, ``valid`` ``(B, M)``
+    (False for padding). Padding capsules sit :data:`_FAR` away and are masked out of
+    every minimum, so they are never sensed nor counted. Derived per-obstacle terms of
+    the segment distance (direction, squared length) are computed once here.
+    """
+
+    starts: np.ndarray
+    ends: np.ndarray
+    radii: np.ndarray
+    valid: np.ndarray
+    directions: np.ndarray  # (B, M, 3) ends − starts
+    squared_lengths: np.ndarray  # (B, 1, M)
+    start_dot_direction: np.ndarray  # (B, 1, M)
+
+    @property
+    def count(self) -> int:
+        """``M``, the padded obstacle count."""
+        return int(self.radii.shape[1])
+
+    @classmethod
+    def from_arrays(cls, starts: np.ndarray, ends: np.ndarray, radii: np.ndarray, valid: np.ndarray) -> BatchObstacles:
+        directions = ends - starts
+        return cls(
+            starts=starts,
+            ends=ends,
+            radii=radii,
+            valid=valid,
+            directions=directions,
+            squared_lengths=np.einsum("bmk,bmk->bm", directions, directions)[:, None, :],
+            start_dot_direction=np.einsum("bmk,bmk->bm", starts, directions)[:, None, :],
+        )
+
+    @classmethod
+    def from_lists(cls, per_arm: Sequence[Sequence[Obstacle]], count: int | None = None) -> BatchObstacles:
+        """Pad the obstacle lists of ``B`` arms to ``count`` (default: the longest list)."""
+        m = max((len(obs) for obs in per_arm), default=0) if count is None else int(count)
+        b = len(per_arm)
+        starts = np.full((b, m, 3), _FAR)
+        ends = np.full((b, m, 3), _FAR)
+        radii = np.full((b, m), 1e-3)
+        valid = np.zeros((b, m), dtype=bool)
+        for k, obstacles in enumerate(per_arm):
+            if len(obstacles) > m:
+                raise ValueError(f"arm {k} has {len(obstacles)} obstacles, more than the padded count {m}")
+            arrays = obstacle_arrays(obstacles)
+            j = len(arrays)
+            starts[k, :j], ends[k, :j], radii[k, :j], valid[k, :j] = arrays.starts, arrays.ends, arrays.radii, True
+        return cls.from_arrays(starts, ends, radii, valid)
+
+
+@dataclass
+class Readings:
+    """Everything measured or derived after a step for ``B`` arms, computed once."""
+
+    angles: np.ndarray  # (B, N, 2) rad
+    velocities: np.ndarray  # (B, N, 2) rad/s
+    rotations: np.ndarray  # (B, N, 3, 3) module axes in world coordinates
+    origins: np.ndarray  # (B, N, 3) module joints, world m
+    end_effector: np.ndarray  # (B, 3) world m
+    distance: np.ndarray  # (B,) end effector to goal, m
+    proximity: np.ndarray  # (B, N) bool
+    obstacle_point: np.ndarray  # (B, N, 3) module frames, m; 0 when idle
+    obstacle_distance: np.ndarray  # (B, N) m, clipped to the sensor range
+    clearance: np.ndarray  # (B,) arm surface to nearest obstacle surface (m), inf without obstacles
+    contacts: np.ndarray  # (B, N) obstacles touched per module
+
+
+# -- kinematics --------------------------------------------------------------------------------------
+def frames(angles: np.ndarray, constants: ArmConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World frames of ``B`` arms: rotations ``(B, N, 3, 3)``, origins ``(B, N, 3)``, end effectors ``(B, 3)``.
+
+    Same convention and result as :func:`mdc_env.kinematics.forward_kinematics`
+    (``F_i = F_{i−1} · Trans(0, 0, l_{i−1}) · Ry(θy_i) · Rx(θx_i)``), written with
+    one ``cos``/``sin`` call for all joints and preallocated outputs.
+    """
+    b, n = angles.shape[0], angles.shape[1]
+    c = np.cos(angles)
+    s = np.sin(angles)
+    ca, cb = c[..., 0], c[..., 1]
+    sa, sb = s[..., 0], s[..., 1]
+    local = np.empty((b, n, 3, 3))
+    local[..., 0, 0] = cb
+    local[..., 0, 1] = sb * sa
+    local[..., 0, 2] = sb * ca
+    local[..., 1, 0] = 0.0
+    local[..., 1, 1] = ca
+    local[..., 1, 2] = -sa
+    local[..., 2, 0] = -sb
+    local[..., 2, 1] = cb * sa
+    local[..., 2, 2] = cb * ca
+    rotations = np.empty((b, n, 3, 3))
+    origins = np.empty((b, n, 3))
+    np.matmul(constants.base_rotation, local[:, 0], out=rotations[:, 0])
+    origins[:, 0] = constants.base_position
+    lengths = constants.lengths
+    for i in range(1, n):
+        np.matmul(rotations[:, i - 1], local[:, i], out=rotations[:, i])
+        # Trans(0, 0, l_{i-1}) in the parent's frame: the parent's z axis times its length.
+        np.add(origins[:, i - 1], rotations[:, i - 1, :, 2] * lengths[i - 1], out=origins[:, i])
+    end_effector = origins[:, n - 1] + rotations[:, n - 1, :, 2] * lengths[n - 1]
+    return rotations, origins, end_effector
+
+
+def _link_axis_to_obstacles(
+    rotations: np.ndarray, origins: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points between every link axis and every obstacle core segment.
+
+    Returns ``(s, t)``, ``(B, N, M)`` parameters along the link axis and the obstacle
+    segment (Ericson, *Real-Time Collision Detection*, 5.1.9, with the dot products as
+    matrix products and the link's squared length a constant). Zero-length obstacle
+    segments (spheres) give ``t = 0``.
+    """
+    lengths = constants.lengths[:, None]  # (N, 1)
+    d1 = rotations[..., :, 2] * lengths  # (B, N, 3) link axis vectors
+    a = lengths * lengths  # (N, 1) squared link lengths, never 0
+    d2t = obstacles.directions.transpose(0, 2, 1)  # (B, 3, M)
+    e = obstacles.squared_lengths  # (B, 1, M)
+    b = d1 @ d2t  # (B, N, M)
+    # c = d1·(p1 − p2), f = d2·(p1 − p2), without forming (B, N, M, 3) differences.
+    c = np.einsum("bnk,bnk->bn", d1, origins)[..., None] - d1 @ obstacles.starts.transpose(0, 2, 1)
+    f = origins @ d2t - obstacles.start_dot_direction
+    denom = a * e - b * b
+    general = denom > 1e-9 * a * e  # not parallel and not a sphere
+    s = np.where(general, (b * f - c * e) / np.where(general, denom, 1.0), -c / a)
+    s = np.minimum(np.maximum(s, 0.0), 1.0)
+    t = (b * s + f) / np.where(e > 0.0, e, 1.0)  # b = f = 0 for spheres, so t = 0
+    t = np.minimum(np.maximum(t, 0.0), 1.0)
+    # Best s for the clamped t: equal to the unclamped optimum when t was inside [0, 1].
+    s = np.minimum(np.maximum((b * t - c) / a, 0.0), 1.0)
+    return s, t
+
+
+def link_gaps(
+    rotations: np.ndarray, origins: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Link axis ↔ obstacle geometry for ``B`` arms.
+
+    Returns ``axis_distance (B, N, M)`` (link axis to obstacle surface, m, negative
+    inside; ``inf`` for padding), ``axis_point`` and ``core_point`` ``(B, N, M, 3)``
+    (closest points on the link axis and on the obstacle's core segment, world m).
+    The link surface gap is ``axis_distance − radius``.
+    """
+    s, t = _link_axis_to_obstacles(rotations, origins, constants, obstacles)
+    d1 = rotations[..., :, 2] * constants.lengths[:, None]
+    axis_point = origins[:, :, None, :] + d1[:, :, None, :] * s[..., None]
+    core_point = obstacles.starts[:, None, :, :] + obstacles.directions[:, None, :, :] * t[..., None]
+    delta = axis_point - core_point
+    centre = np.sqrt(np.einsum("bnmk,bnmk->bnm", delta, delta))
+    axis_distance = np.where(obstacles.valid[:, None, :], centre - obstacles.radii[:, None, :], np.inf)
+    return axis_distance, axis_point, core_point
+
+
+# -- health -------------------------------------------------------------------------------------------
+def failure_times(failures: Sequence[tuple[int, float]], num_modules: int) -> np.ndarray:
+    """``(N,)`` time (s) at which each module fails; ``inf`` for modules that never fail."""
+    times = np.full(num_modules, np.inf)
+    for index, time_s in failures:
+        times[index] = min(times[index], time_s)
+    return times
+
+
+def healthy_at(fail_times: np.ndarray, time_s: np.ndarray | float) -> np.ndarray:
+    """Health at ``time_s`` (s): ``fail_times (B, N)`` against ``time_s`` ``(B,)`` or a scalar → ``(B, N)`` bool."""
+    time_s = np.asarray(time_s, dtype=float)
+    return fail_times > time_s[..., None] + 1e-9
+
+
+# -- readings, observations, rewards ---------------------------------------------------------------
+def read(
+    angles: np.ndarray,
+    velocities: np.ndarray,
+    contacts: np.ndarray,
+    goal: np.ndarray,
+    constants: ArmConstants,
+    obstacles: BatchObstacles,
+) -> Readings:
+    """Derive everything the env reports from joint states (``(B, N, 2)``) and contacts (``(B, N)``).
+
+    ``goal`` is ``(B, 3)`` world m. Proximity: a module senses an obstacle when its
+    link axis is within ``sensor_range`` of the obstacle surface (the paper's
+    cylindrical shell); the sensed point is the nearest obstacle surface point, in the
+    module's frame.
+    """
+    rotations, origins, ee = frames(angles, constants)
+    b, n = angles.shape[0], angles.shape[1]
+    sensor_range = constants.sensor_range
+    delta = goal - ee
+    distance = np.sqrt(np.einsum("bk,bk->b", delta, delta))
+    if obstacles.count == 0:
+        proximity = np.zeros((b, n), dtype=bool)
+        obstacle_point = np.zeros((b, n, 3))
+        obstacle_distance = np.broadcast_to(sensor_range, (b, n)).copy()
+        clearance = np.full(b, np.inf)
+    else:
+        axis_distance, axis_point, core_point = link_gaps(rotations, origins, constants, obstacles)
+        nearest = np.argmin(axis_distance, axis=2)[..., None]  # (B, N, 1)
+        nearest_distance = np.take_along_axis(axis_distance, nearest, axis=2)[..., 0]  # (B, N)
+        proximity = nearest_distance <= sensor_range
+        # Surface point: from the obstacle's core towards the link axis, by the obstacle's radius.
+        core = np.take_along_axis(core_point, nearest[..., None], axis=2)[:, :, 0]
+        towards = np.take_along_axis(axis_point, nearest[..., None], axis=2)[:, :, 0] - core
+        radius = np.take_along_axis(obstacles.radii, nearest[..., 0], axis=1)  # (B, N)
+        norm = np.sqrt(np.einsum("bnk,bnk->bn", towards, towards))
+        surface = core + towards * (radius / np.maximum(norm, 1e-12))[..., None]
+        local = np.einsum("bnji,bnj->bni", rotations, surface - origins)
+        obstacle_point = np.where(proximity[..., None], local, 0.0)
+        obstacle_distance = np.minimum(np.maximum(nearest_distance, 0.0), sensor_range)
+        clearance = np.min(nearest_distance - constants.radii, axis=1)
+    return Readings(
+        angles=angles,
+        velocities=velocities,
+        rotations=rotations,
+        origins=origins,
+        end_effector=ee,
+        distance=distance,
+        proximity=proximity,
+        obstacle_point=obstacle_point,
+        obstacle_distance=obstacle_distance,
+        clearance=clearance,
+        contacts=contacts,
+    )
+
+
+def observation_matrix(
+    readings: Readings, goal: np.ndarray, healthy: np.ndarray, constants: ArmConstants
+) -> np.ndarray:
+    """``(B, N, OBS_DIM)`` float32 observations, rows laid out as :data:`OBSERVATION_FIELDS`."""
+    r = readings
+    points = np.stack([r.end_effector, goal], axis=1)  # (B, 2, 3)
+    # R_iᵀ (p − o_i) for the end effector and the goal at once: (B, N, 2, 3).
+    rel = points[:, None, :, :] - r.origins[:, :, None, :]
+    local = rel @ r.rotations
+    obs = np.repeat(constants.observation_constants[None], r.angles.shape[0], axis=0)
+    obs[..., 0:6] = local.reshape(local.shape[0], local.shape[1], 6)
+    obs[..., OBS["joint_angles"]] = r.angles
+    obs[..., OBS["joint_velocities"]] = r.velocities
+    obs[..., 10] = r.proximity
+    obs[..., OBS["obstacle_point"]] = r.obstacle_point
+    obs[..., 14] = r.obstacle_distance
+    obs[..., 15] = healthy
+    return obs
+
+
+def reward_terms(
+    previous_distance: np.ndarray,
+    readings: Readings,
+    command: np.ndarray,
+    weights: Mapping[str, float],
+    success_tolerance: float,
+) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """Team reward terms of ``B`` arms.
+
+    ``command`` is the ``(B, N, 2)`` action in ``[-1, 1]``. Returns ``(terms, reward,
+    success)``: each term ``(B,)`` (see :data:`DEFAULT_REWARD_WEIGHTS`), their sum and
+    the ``(B,)`` success flags (end effector within ``success_tolerance`` m of the goal).
+    """
+    success = readings.distance <= success_tolerance
+    squared = command * command
+    terms = {
+        "progress": weights["progress"] * (previous_distance - readings.distance),
+        "success": weights["success"] * success,
+        "collision": -weights["collision"] * readings.contacts.sum(axis=1),
+        "action": -weights["action"] * squared.reshape(squared.shape[0], -1).mean(axis=1),
+    }
+    reward = terms["progress"] + terms["success"] + terms["collision"] + terms["action"]
+    return terms, reward, success
+
+
+def saturated_joints(angles: np.ndarray, constants: ArmConstants) -> np.ndarray:
+    """``(B,)`` number of joints within 1e-6 rad of their range limit."""
+    at_limit = np.abs(angles) >= constants.joint_limit - _SATURATION_TOLERANCE
+    return at_limit.reshape(at_limit.shape[0], -1).sum(axis=1)
+
+
+def global_state(readings: Readings, goal: np.ndarray, healthy: np.ndarray, constants: ArmConstants) -> np.ndarray:
+    """``(B, 8N + 6)`` float32 global state: angles, velocities, end effector, goal, health, proximity,
+    obstacle distances, link lengths."""
+    r = readings
+    b = r.angles.shape[0]
+    return np.concatenate(
+        [
+            r.angles.reshape(b, -1),
+            r.velocities.reshape(b, -1),
+            r.end_effector,
+            goal,
+            healthy.astype(float),
+            r.proximity.astype(float),
+            r.obstacle_distance,
+            np.broadcast_to(constants.lengths, (b, constants.num_modules)),
+        ],
+        axis=1,
+    ).astype(np.float32)
