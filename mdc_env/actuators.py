@@ -5,10 +5,10 @@ measured joint state ``(q, q̇)`` and a control period ``dt`` the commanded velo
 
 1. clipped to ``±max_velocity``;
 2. kept within ``q̇ ± max_acceleration · dt`` (acceleration limit);
-3. kept small enough to stop before ``±joint_limit`` decelerating at
-   ``max_acceleration`` (discrete braking distance), and never so large that
-   ``q + v · dt`` would cross the limit. The position limit wins over the
-   acceleration limit when the two disagree (a hard stop).
+3. kept small enough to stop exactly at ``±joint_limit`` decelerating by at most
+   ``max_acceleration · dt`` per step (the exact discrete braking distance), so
+   ``q + v · dt`` never crosses the limit. Should the two ever disagree (a state
+   the rule itself never produces, e.g. after a contact), the range limit wins.
 
 Failed joints get velocity 0 (a brake locks them at once).
 """
@@ -21,9 +21,15 @@ __all__ = ["limit_velocity"]
 
 
 def _braking_speed(room: np.ndarray, a_max: np.ndarray, dt: float) -> np.ndarray:
-    """Largest speed from which steps of ``v, v − a·dt, …`` stop within ``room`` (rad)."""
-    half = 0.5 * a_max * dt
-    return -half + np.sqrt(half * half + 2.0 * a_max * np.maximum(room, 0.0))
+    """Largest speed from which the steps ``v, v − h, v − 2h, …`` (``h = a·dt``) stop within ``room`` (rad).
+
+    The distance covered from ``v`` in ``[m·h, (m+1)·h)`` is ``dt·((m+1)·v − h·m(m+1)/2)``; inverting it
+    exactly (not the continuous ``v²/2a``) keeps every later step within the acceleration limit.
+    """
+    h = a_max * dt
+    room = np.maximum(room, 0.0)
+    m = np.floor((np.sqrt(1.0 + 8.0 * room / (dt * h)) - 1.0) / 2.0)
+    return (room / dt + h * m * (m + 1.0) / 2.0) / (m + 1.0)
 
 
 def limit_velocity(
@@ -44,8 +50,8 @@ def limit_velocity(
     v = np.clip(target, -max_velocity, max_velocity)
     dv = max_acceleration * dt
     v = np.clip(v, qd - dv, qd + dv)
-    up = np.minimum(_braking_speed(joint_limit - q, max_acceleration, dt), (joint_limit - q) / dt)
-    down = np.minimum(_braking_speed(joint_limit + q, max_acceleration, dt), (joint_limit + q) / dt)
+    up = _braking_speed(joint_limit - q, max_acceleration, dt)
+    down = _braking_speed(joint_limit + q, max_acceleration, dt)
     v = np.minimum(v, np.maximum(up, 0.0))
     v = np.maximum(v, -np.maximum(down, 0.0))
     if healthy is not None:

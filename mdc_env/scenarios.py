@@ -121,7 +121,7 @@ def validate_joint_angles(angles: object, arm: ArmSpec) -> np.ndarray:
     if outside.any():
         i, j = map(int, np.argwhere(outside)[0])
         raise ValueError(
-            f"joint_angles[{i}, {j}] = {arr[i, j]!r} rad is outside module {i}'s limit ±{limits[i, 0]!r} rad"
+            f"joint_angles[{i}, {j}] = {float(arr[i, j])!r} rad is outside module {i}'s limit ±{float(limits[i, 0])!r} rad"
         )
     return arr.copy()
 

@@ -105,7 +105,8 @@ class PyBulletSim:
         return self._client is not None
 
     def close(self) -> None:
-        client, self._client = self._client, None
+        # getattr: __del__ also runs on instances whose __init__ raised before the client existed.
+        client, self._client = getattr(self, "_client", None), None
         if client is not None:
             try:
                 client.disconnect()
