@@ -1,0 +1,98 @@
+import numpy as np
+import pytest
+
+from mdc_env import SCENARIOS, SIMULATION_MODULE, Sphere, make_scenario
+from mdc_env.kinematics import forward_kinematics
+from mdc_env.obstacles import link_obstacle_geometry, obstacle_arrays
+
+
+def _ee(arm, angles):
+    return forward_kinematics(angles, arm.lengths)[2]
+
+
+def test_paper_reach_starts_at_minus_600_mm_with_the_paper_goal():
+    s = make_scenario("paper_reach")
+    e = s.sample(np.random.default_rng(0))
+    assert s.arm.num_modules == 6 and s.arm.lengths.tolist() == pytest.approx([0.1] * 6)
+    np.testing.assert_allclose(_ee(s.arm, e.joint_angles), [-0.6, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(e.goal, [0.3, 0.3, 0.35])
+    assert e.obstacles == () and e.failures == ()
+
+
+def test_paper_long_third_link_replaces_only_module_2():
+    s = make_scenario("paper_long_third_link")
+    assert s.arm.lengths.tolist() == pytest.approx([0.1, 0.1, 0.3, 0.1, 0.1, 0.1])
+
+
+def test_paper_two_bars_start_goal_and_bars():
+    s = make_scenario("paper_two_bars")
+    e = s.sample(np.random.default_rng(0))
+    np.testing.assert_allclose(_ee(s.arm, e.joint_angles), [0.45, 0, 0.386], atol=1e-9)
+    np.testing.assert_allclose(e.goal, [0.15, 0, 0.5])
+    bars = [(b.start, b.end) for b in e.obstacles]
+    assert bars == [((-0.2, -0.3, 0.3), (-0.2, 0.3, 0.3)), ((0.0, -0.3, 0.15), (0.0, 0.3, 0.15))]
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_every_scenario_samples_valid_episodes(name):
+    s = make_scenario(name)
+    for seed in range(10):
+        e = s.sample(np.random.default_rng(seed))
+        assert e.joint_angles.shape == (s.arm.num_modules, 2)
+        assert np.all(np.abs(e.joint_angles) <= s.arm.column("joint_limit")[:, None])
+        assert np.linalg.norm(e.goal - np.array(s.arm.base_position)) <= s.arm.reach + 1e-9
+
+
+def test_random_scenarios_are_seeded():
+    s = make_scenario("random_obstacles")
+    a, b = s.sample(np.random.default_rng(5)), s.sample(np.random.default_rng(5))
+    np.testing.assert_array_equal(a.joint_angles, b.joint_angles)
+    assert a.obstacles == b.obstacles
+    c = s.sample(np.random.default_rng(6))
+    assert not np.array_equal(a.joint_angles, c.joint_angles)
+
+
+def test_random_goals_are_reachable_and_away_from_the_start():
+    s = make_scenario("random_reach")
+    for seed in range(30):
+        e = s.sample(np.random.default_rng(seed))
+        assert np.linalg.norm(e.goal - _ee(s.arm, e.joint_angles)) >= 0.1 * s.arm.reach
+
+
+def test_random_obstacles_clear_the_start_arm_by_the_sensor_range():
+    s = make_scenario("random_obstacles")
+    counts = []
+    for seed in range(30):
+        e = s.sample(np.random.default_rng(seed))
+        counts.append(len(e.obstacles))
+        rot, origins, _ = forward_kinematics(e.joint_angles, s.arm.lengths)
+        tips = origins + rot[:, :, 2] * s.arm.lengths[:, None]
+        gaps = link_obstacle_geometry(origins, tips, obstacle_arrays(e.obstacles))[0]
+        assert np.all(gaps > SIMULATION_MODULE.sensor_range)
+    assert 1 <= min(counts) and max(counts) <= 4 and len(set(counts)) > 1
+
+
+def test_overrides_apply():
+    sphere = Sphere(center=(0.2, 0.2, 0.2), radius=0.05)
+    s = make_scenario(
+        "random_reach", num_modules=9, goal=[0.1, 0.2, 0.3], obstacles=[sphere], failures=[(8, 1.5)], max_cycles=50
+    )
+    e = s.sample(np.random.default_rng(0))
+    assert s.arm.num_modules == 9 and e.joint_angles.shape == (9, 2)
+    np.testing.assert_allclose(e.goal, [0.1, 0.2, 0.3])
+    assert e.obstacles == (sphere,) and e.failures == ((8, 1.5),) and s.max_cycles == 50
+
+
+def test_link_failure_follows_the_end_effector_module_when_the_arm_grows():
+    assert make_scenario("paper_link_failure", num_modules=8).failures == ((7, 2.0),)
+
+
+def test_paper_reach_start_pose_works_for_any_module_count():
+    s = make_scenario("paper_reach", num_modules=3)
+    np.testing.assert_allclose(_ee(s.arm, s.sample(np.random.default_rng(0)).joint_angles), [-0.3, 0, 0], atol=1e-12)
+
+
+def test_two_bars_start_unreachable_for_a_short_arm_is_an_error():
+    s = make_scenario("paper_two_bars", num_modules=3)
+    with pytest.raises(ValueError, match="end effector"):
+        s.sample(np.random.default_rng(0))
