@@ -14,10 +14,13 @@ never folds onto itself and the env does not model it).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import io
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import pybullet
@@ -29,8 +32,29 @@ from mdc_env.obstacles import Bar, Obstacle, Sphere
 __all__ = ["PyBulletSim"]
 
 _GIMBAL_MASS_FRACTION = 0.01
+_LIBC = ctypes.CDLL(None)
 _ARM_COLOR = (0.85, 0.55, 0.15, 1.0)
 _OBSTACLE_COLOR = (0.35, 0.4, 0.9, 1.0)
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """Silence what PyBullet's C code prints to fd 1 ("argv[0]=", "switched solver", …) on every build."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, ValueError, io.UnsupportedOperation):  # stdout replaced (e.g. captured by pytest)
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), fd)
+        yield
+    finally:
+        _LIBC.fflush(None)  # C's stdout buffer, so nothing leaks out after fd 1 is restored
+        os.dup2(saved, fd)
+        os.close(saved)
 
 
 def _quat_z_to(direction: np.ndarray) -> tuple[float, float, float, float]:
@@ -95,7 +119,8 @@ class PyBulletSim:
                 # PyBullet's GUI calls exit() when it finds no X server; fail with a clear error instead.
                 raise RuntimeError("render_mode='human' needs a display (DISPLAY is unset); use 'rgb_array' headless")
             mode = pybullet.GUI if self.gui else pybullet.DIRECT
-            self._client = BulletClient(connection_mode=mode)
+            with _quiet_stdout():
+                self._client = BulletClient(connection_mode=mode)
             if self.gui:
                 self._client.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
         return self._client
@@ -124,11 +149,12 @@ class PyBulletSim:
         p.setTimeStep(self.physics_dt)
         # The default sequential-impulse solver cannot make a chain of velocity motors hold
         # (a 6-module arm sags by >1 rad under gravity); the Dantzig LCP solver solves them exactly.
-        p.setPhysicsEngineParameter(
-            numSolverIterations=self.solver_iterations,
-            deterministicOverlappingPairs=1,
-            constraintSolverType=pybullet.CONSTRAINT_SOLVER_LCP_DANTZIG,
-        )
+        with _quiet_stdout():
+            p.setPhysicsEngineParameter(
+                numSolverIterations=self.solver_iterations,
+                deterministicOverlappingPairs=1,
+                constraintSolverType=pybullet.CONSTRAINT_SOLVER_LCP_DANTZIG,
+            )
         self._arm_id = self._create_arm(p, arm)
         for i in range(arm.num_modules):
             p.setCollisionFilterGroupMask(self._arm_id, 2 * i, collisionFilterGroup=0, collisionFilterMask=0)
