@@ -33,6 +33,8 @@ __all__ = [
     "OBS_DIM",
     "DEFAULT_REWARD_WEIGHTS",
     "frames",
+    "Geometry",
+    "geometry",
     "failure_times",
     "healthy_at",
     "link_gaps",
@@ -141,6 +143,10 @@ class BatchObstacles:
         """``M``, the padded obstacle count."""
         return int(self.radii.shape[1])
 
+    def take(self, rows: np.ndarray) -> BatchObstacles:
+        """The obstacles of some arms of the batch (``rows`` index the first axis)."""
+        return BatchObstacles(**{name: getattr(self, name)[rows] for name in _OBSTACLE_FIELDS})
+
     @classmethod
     def from_arrays(cls, starts: np.ndarray, ends: np.ndarray, radii: np.ndarray, valid: np.ndarray) -> BatchObstacles:
         directions = ends - starts
@@ -170,6 +176,9 @@ class BatchObstacles:
             j = len(arrays)
             starts[k, :j], ends[k, :j], radii[k, :j], valid[k, :j] = arrays.starts, arrays.ends, arrays.radii, True
         return cls.from_arrays(starts, ends, radii, valid)
+
+
+_OBSTACLE_FIELDS = ("starts", "ends", "radii", "valid", "directions", "squared_lengths", "start_dot_direction")
 
 
 @dataclass
@@ -275,6 +284,38 @@ def link_gaps(
     return axis_distance, axis_point, core_point
 
 
+@dataclass
+class Geometry:
+    """Frames of ``B`` arms and their link ↔ obstacle geometry at one pose (see :func:`geometry`)."""
+
+    rotations: np.ndarray  # (B, N, 3, 3)
+    origins: np.ndarray  # (B, N, 3) world m
+    end_effector: np.ndarray  # (B, 3) world m
+    axis_distance: np.ndarray  # (B, N, M) link axis to obstacle surface, m (inf for padding)
+    axis_point: np.ndarray  # (B, N, M, 3) world m
+    core_point: np.ndarray  # (B, N, M, 3) world m
+
+    def take(self, rows: np.ndarray) -> Geometry:
+        """The geometry of some arms of the batch."""
+        return Geometry(**{name: value[rows] for name, value in vars(self).items()})
+
+    def put(self, rows: np.ndarray, other: Geometry) -> None:
+        """Overwrite the geometry of ``rows`` with ``other`` (in place)."""
+        for name, value in vars(self).items():
+            value[rows] = getattr(other, name)
+
+
+def geometry(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles) -> Geometry:
+    """Frames and link ↔ obstacle geometry of ``B`` arms at ``angles`` ``(B, N, 2)`` rad."""
+    rotations, origins, ee = frames(angles, constants)
+    if obstacles.count == 0:
+        b, n = angles.shape[0], angles.shape[1]
+        empty = np.zeros((b, n, 0))
+        return Geometry(rotations, origins, ee, empty, np.zeros((b, n, 0, 3)), np.zeros((b, n, 0, 3)))
+    axis_distance, axis_point, core_point = link_gaps(rotations, origins, constants, obstacles)
+    return Geometry(rotations, origins, ee, axis_distance, axis_point, core_point)
+
+
 # -- health -------------------------------------------------------------------------------------------
 def failure_times(failures: Sequence[tuple[int, float]], num_modules: int) -> np.ndarray:
     """``(N,)`` time (s) at which each module fails; ``inf`` for modules that never fail."""
@@ -298,15 +339,19 @@ def read(
     goal: np.ndarray,
     constants: ArmConstants,
     obstacles: BatchObstacles,
+    pose: Geometry | None = None,
 ) -> Readings:
     """Derive everything the env reports from joint states (``(B, N, 2)``) and contacts (``(B, N)``).
 
     ``goal`` is ``(B, 3)`` world m. Proximity: a module senses an obstacle when its
     link axis is within ``sensor_range`` of the obstacle surface (the paper's
     cylindrical shell); the sensed point is the nearest obstacle surface point, in the
-    module's frame.
+    module's frame. ``pose``, if given, is :func:`geometry` at ``angles`` already
+    computed (the kinematic backend has it), and is used instead of recomputing it.
     """
-    rotations, origins, ee = frames(angles, constants)
+    if pose is None:
+        pose = geometry(angles, constants, obstacles)
+    rotations, origins, ee = pose.rotations, pose.origins, pose.end_effector
     b, n = angles.shape[0], angles.shape[1]
     sensor_range = constants.sensor_range
     delta = goal - ee
@@ -317,7 +362,7 @@ def read(
         obstacle_distance = np.broadcast_to(sensor_range, (b, n)).copy()
         clearance = np.full(b, np.inf)
     else:
-        axis_distance, axis_point, core_point = link_gaps(rotations, origins, constants, obstacles)
+        axis_distance, axis_point, core_point = pose.axis_distance, pose.axis_point, pose.core_point
         nearest = np.argmin(axis_distance, axis=2)[..., None]  # (B, N, 1)
         nearest_distance = np.take_along_axis(axis_distance, nearest, axis=2)[..., 0]  # (B, N)
         proximity = nearest_distance <= sensor_range

@@ -4,7 +4,7 @@ from mdc_env.sim.base import SimBackend
 
 __all__ = ["SimBackend", "make_backend", "BACKENDS"]
 
-BACKENDS = ("pybullet",)
+BACKENDS = ("pybullet", "kinematic")
 
 
 def make_backend(name: str, **kwargs: object) -> SimBackend:
@@ -13,4 +13,8 @@ def make_backend(name: str, **kwargs: object) -> SimBackend:
         from mdc_env.sim.pybullet import PyBulletSim
 
         return PyBulletSim(**kwargs)  # type: ignore[arg-type]
+    if name == "kinematic":
+        from mdc_env.sim.kinematic import KinematicSim
+
+        return KinematicSim(**kwargs)  # type: ignore[arg-type]
     raise ValueError(f"backend must be one of {BACKENDS}, got {name!r}")

@@ -1,0 +1,402 @@
+"""Many arms at once on the kinematic backend: a numpy-vectorized env and an SB3 ``VecEnv``.
+
+:class:`BatchedArmEnv` steps ``B`` arms of one scenario together, with the same
+actions, observations, rewards, limits, proximity and failures as
+:class:`mdc_env.env.ModularArmEnv` (both call :mod:`mdc_env.core` and
+:func:`mdc_env.actuators.limit_velocity`; physics is :class:`mdc_env.sim.kinematic.KinematicBatch`).
+Arms whose episode ends are reset at once (autoreset); every arm draws its episodes
+from its own generator spawned from the reset seed, so a seeded run repeats exactly.
+
+:class:`ModuleVecEnv` (needs stable-baselines3, imported lazily) exposes the batch
+as an SB3 ``VecEnv`` in which **every module of every arm is one slot** (``B · N``
+slots), so one policy is shared by all modules, as in the PettingZoo → SB3 bridge:
+
+* observation per slot: the module's 18-entry local observation (:data:`mdc_env.core.OBS`);
+* action per slot: ``Box(-1, 1, (2,))``, the module's ``(θx, θy)`` rate fraction;
+* reward per slot: the arm's team reward; ``done`` for all of an arm's slots together;
+* at episode end, each slot's info holds ``terminal_observation`` (its last
+  observation before the reset), ``TimeLimit.truncated`` (True when the episode hit
+  ``max_cycles`` without success), ``is_success`` and ``episode = {"r": return,
+  "l": length, "t": seconds since the VecEnv was made}`` (as SB3's ``Monitor`` writes
+  it, so ``VecMonitor`` is not needed). Slot ``k`` is module ``k % N`` of arm ``k // N``.
+
+Usage::
+
+    from stable_baselines3 import PPO
+    from mdc_env.vector import ModuleVecEnv
+
+    venv = ModuleVecEnv(num_arms=64, scenario="random_reach", seed=0)
+    PPO("MlpPolicy", venv, n_steps=64).learn(100_000)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from mdc_env import core
+from mdc_env.actuators import limit_velocity
+from mdc_env.core import OBS, OBS_DIM, BatchObstacles
+from mdc_env.obstacles import Obstacle
+from mdc_env.scenarios import Episode, Scenario, make_scenario
+from mdc_env.sim.kinematic import KinematicBatch
+
+# ModuleVecEnv is reachable as an attribute (built lazily), not through ``import *``.
+__all__ = ["BatchedArmEnv", "module_vec_env_class"]
+
+
+def _observation_space() -> spaces.Box:
+    """The per-module observation space, with the same bounds as :class:`ModularArmEnv`'s."""
+    low = np.full(OBS_DIM, -np.inf, dtype=np.float32)
+    high = np.full(OBS_DIM, np.inf, dtype=np.float32)
+    low[OBS["joint_angles"]], high[OBS["joint_angles"]] = -np.pi, np.pi
+    for name in ("proximity", "healthy"):
+        low[OBS[name]], high[OBS[name]] = 0.0, 1.0
+    for name in ("obstacle_distance", "hops_to_end_effector", "link_length"):
+        low[OBS[name]] = 0.0
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+class BatchedArmEnv:
+    """``B`` arms of one scenario stepped together, numpy-vectorized, with autoreset.
+
+    Args:
+        num_arms: ``B``.
+        scenario: a name from :data:`mdc_env.SCENARIOS` or a :class:`Scenario`.
+        seed: seed of the first :meth:`reset` (``None``: fresh entropy).
+        control_dt: one step (s).
+        reward_weights: as :class:`ModularArmEnv`.
+        terminate_on_success: end an arm's episode when it reaches the goal.
+        **overrides: scenario overrides (``num_modules``, ``goal``, ``obstacles``, …), as
+            :func:`mdc_env.scenarios.make_scenario`.
+
+    Arrays are ``(B, N, 2)`` actions in ``[-1, 1]`` and ``(B, N, 18)`` float32
+    observations; rewards, flags and per-arm infos are ``(B,)``.
+    """
+
+    def __init__(
+        self,
+        num_arms: int,
+        scenario: str | Scenario = "paper_reach",
+        *,
+        seed: int | None = None,
+        control_dt: float = 0.1,
+        reward_weights: Mapping[str, float] | None = None,
+        terminate_on_success: bool = True,
+        **overrides: Any,
+    ) -> None:
+        if isinstance(num_arms, bool) or int(num_arms) != num_arms or num_arms < 1:
+            raise ValueError(f"num_arms must be a positive integer, got {num_arms!r}")
+        if isinstance(scenario, Scenario):
+            if overrides:
+                raise ValueError("pass overrides with a scenario name, not with a Scenario instance")
+            self.scenario = scenario
+        else:
+            self.scenario = make_scenario(scenario, **overrides)
+        self.num_arms = int(num_arms)
+        self.arm = self.scenario.arm
+        self.num_modules = self.arm.num_modules
+        self.control_dt = float(control_dt)
+        self.max_cycles = self.scenario.max_cycles
+        self.success_tolerance = self.scenario.success_tolerance
+        self.terminate_on_success = bool(terminate_on_success)
+        from mdc_env.env import ModularArmEnv  # the one place reward weights are validated
+
+        self.reward_weights = ModularArmEnv._check_weights(reward_weights)
+        self.observation_space = _observation_space()
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.physics = KinematicBatch(self.arm, self.num_arms, self.control_dt)
+        self.constants = self.physics.constants
+        b, n = self.num_arms, self.num_modules
+        self.goal = np.zeros((b, 3))
+        self.fail_times = np.full((b, n), np.inf)
+        self.cycle = np.zeros(b, dtype=np.int64)
+        self.episodes: list[Episode | None] = [None] * b
+        self._obstacle_lists: list[tuple[Obstacle, ...]] = [()] * b
+        self._rngs: list[np.random.Generator] = []
+        self._seed = seed
+        self.readings: core.Readings | None = None
+        self.healthy = np.ones((b, n), dtype=bool)
+
+    @property
+    def time(self) -> np.ndarray:
+        """``(B,)`` simulated time since each arm's reset (s)."""
+        return self.cycle * self.control_dt
+
+    # -- episodes ----------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Start a new episode on every arm; ``seed`` reseeds the per-arm generators."""
+        if seed is None:
+            seed = self._seed
+        self._seed = None
+        if seed is not None or not self._rngs:
+            children = np.random.SeedSequence(seed).spawn(self.num_arms)
+            self._rngs = [np.random.default_rng(child) for child in children]
+        self._start(np.arange(self.num_arms))
+        return self._observations(), self._infos(dict.fromkeys(self.reward_weights, np.zeros(self.num_arms)))
+
+    def _start(self, rows: np.ndarray) -> None:
+        """Sample and start new episodes on ``rows``."""
+        episodes = [self.scenario.sample(self._rngs[k]) for k in rows]
+        for k, episode in zip(rows, episodes, strict=True):
+            self.episodes[k] = episode
+            self._obstacle_lists[k] = episode.obstacles
+            self.goal[k] = episode.goal
+            self.fail_times[k] = core.failure_times(episode.failures, self.num_modules)
+        if any(ep.obstacles for ep in episodes) or self.physics.obstacles.count:
+            self._update_obstacles(rows)
+        angles = np.stack([ep.joint_angles for ep in episodes])
+        self.physics.set_state(angles, np.zeros_like(angles), rows)
+        penetrating = (self.physics.surface_gaps()[rows] < 0.0).any(axis=(1, 2))
+        if penetrating.any():
+            bad = int(rows[np.flatnonzero(penetrating)[0]])
+            raise ValueError(f"start pose of arm {bad} penetrates an obstacle")
+        self.cycle[rows] = 0
+        self.healthy[rows] = core.healthy_at(self.fail_times[rows], 0.0)
+        if self.readings is None or rows.size == self.num_arms:
+            self.readings = self._read()
+        else:
+            self._read_rows(rows)
+
+    def _update_obstacles(self, rows: np.ndarray) -> None:
+        """Write the obstacle rows of freshly reset arms, re-padding the batch if an arm has more."""
+        current = self.physics.obstacles
+        wanted = max(len(self._obstacle_lists[k]) for k in rows)
+        if wanted > current.count:
+            self.physics.set_obstacles(BatchObstacles.from_lists(self._obstacle_lists, count=wanted))
+            return
+        fresh = BatchObstacles.from_lists([self._obstacle_lists[k] for k in rows], count=current.count)
+        merged = {name: value.copy() for name, value in vars(current).items()}
+        for name, value in merged.items():
+            value[rows] = getattr(fresh, name)
+        self.physics.set_obstacles(BatchObstacles(**merged))
+
+    # -- stepping ------------------------------------------------------------------------------------
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Advance every arm by one control period.
+
+        Args:
+            actions: ``(B, N, 2)`` rate fractions in ``[-1, 1]`` (finite; clipped).
+
+        Returns:
+            ``observations (B, N, 18)``, ``rewards (B,)``, ``terminated (B,)``,
+            ``truncated (B,)``, ``infos``: per-arm arrays (see :meth:`_infos`), plus, when
+            any arm finished, ``final_observation (B, N, 18)`` (its last observation,
+            rows of arms still running are the current ones), ``final_info`` for those
+            rows and ``done (B,)``. Finished arms already hold their next episode.
+        """
+        if self.readings is None:
+            raise RuntimeError("step() called before reset()")
+        command = np.asarray(actions, dtype=float)
+        if command.shape != (self.num_arms, self.num_modules, 2):
+            raise ValueError(f"actions must have shape {(self.num_arms, self.num_modules, 2)}, got {command.shape}")
+        if not np.isfinite(command).all():
+            raise ValueError("actions must be finite")
+        command = np.minimum(np.maximum(command, -1.0), 1.0)
+        c = self.constants
+        readings = self.readings
+        self.healthy = core.healthy_at(self.fail_times, self.time)
+        velocities = limit_velocity(
+            command * c.max_velocity,
+            readings.angles,
+            readings.velocities,
+            c.joint_limit,
+            c.max_velocity,
+            c.max_acceleration,
+            self.control_dt,
+            self.healthy,
+        )
+        self.physics.step(velocities, ~self.healthy)
+        self.cycle += 1
+        previous_distance = readings.distance
+        self.readings = readings = self._read()
+        self.healthy = core.healthy_at(self.fail_times, self.time)
+        terms, reward, success = core.reward_terms(
+            previous_distance, readings, command, self.reward_weights, self.success_tolerance
+        )
+        terminated = success & self.terminate_on_success
+        truncated = (self.cycle >= self.max_cycles) & ~terminated
+        observations = self._observations()
+        infos = self._infos(terms)
+        done = terminated | truncated
+        if done.any():
+            rows = np.flatnonzero(done)
+            infos["final_observation"] = observations.copy()
+            infos["final_info"] = {key: value.copy() for key, value in infos.items() if key != "final_observation"}
+            infos["done"] = done
+            self._start(rows)
+            observations = self._observations()
+            fresh = self._infos(dict.fromkeys(self.reward_weights, np.zeros(self.num_arms)))
+            for key in fresh:
+                infos[key][rows] = fresh[key][rows]
+        return observations, reward, terminated, truncated, infos
+
+    def _read(self) -> core.Readings:
+        p = self.physics
+        # Copies: the physics arrays are updated in place on reset, the readings must not follow.
+        return core.read(
+            p.angles.copy(), p.velocities.copy(), p.contacts(), self.goal, self.constants, p.obstacles, p.pose
+        )
+
+    def _read_rows(self, rows: np.ndarray) -> None:
+        """Refresh the readings of ``rows`` only (the others have not moved)."""
+        p = self.physics
+        fresh = core.read(
+            p.angles[rows],
+            p.velocities[rows],
+            p.contacts()[rows],
+            self.goal[rows],
+            self.constants,
+            p.obstacles.take(rows),
+            p.pose.take(rows),
+        )
+        for name, value in vars(fresh).items():
+            getattr(self.readings, name)[rows] = value
+
+    def _observations(self) -> np.ndarray:
+        assert self.readings is not None
+        return core.observation_matrix(self.readings, self.goal, self.healthy, self.constants)
+
+    def _infos(self, terms: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Per-arm arrays with the meaning of :class:`ModularArmEnv`'s infos (``reward_terms`` flattened)."""
+        r = self.readings
+        assert r is not None
+        infos = {
+            "end_effector": r.end_effector.copy(),
+            "goal": self.goal.copy(),
+            "distance": r.distance.copy(),
+            "is_success": r.distance <= self.success_tolerance,
+            "collisions": r.contacts.sum(axis=1),
+            "min_clearance": r.clearance.copy(),
+            "time": self.time,
+            "saturated_joints": core.saturated_joints(r.angles, self.constants),
+            "failed_modules": (~self.healthy).sum(axis=1),
+            "proximity": r.proximity.copy(),
+            "healthy": self.healthy.copy(),
+        }
+        for name, value in terms.items():
+            infos[f"reward_{name}"] = np.asarray(value, dtype=float).copy()
+        return infos
+
+    def state(self) -> np.ndarray:
+        """``(B, 8N + 6)`` global states, as :meth:`ModularArmEnv.state`."""
+        if self.readings is None:
+            raise RuntimeError("state() called before reset()")
+        return core.global_state(self.readings, self.goal, self.healthy, self.constants)
+
+
+def module_vec_env_class() -> type:
+    """Build :class:`ModuleVecEnv` on stable-baselines3's ``VecEnv`` (imported here, lazily)."""
+    global _MODULE_VEC_ENV
+    if _MODULE_VEC_ENV is not None:
+        return _MODULE_VEC_ENV
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+    class ModuleVecEnv(VecEnv):
+        """SB3 ``VecEnv`` over :class:`BatchedArmEnv` with one slot per module; see :mod:`mdc_env.vector`.
+
+        Args:
+            num_arms: arms simulated together; ``num_envs = num_arms · num_modules``.
+            scenario, seed, **kwargs: as :class:`BatchedArmEnv`.
+        """
+
+        render_mode = None
+
+        def __init__(self, num_arms: int, scenario: str | Scenario = "random_reach", **kwargs: Any) -> None:
+            self.batch = BatchedArmEnv(num_arms, scenario, **kwargs)
+            n = self.batch.num_modules
+            self.num_modules = n
+            super().__init__(num_arms * n, self.batch.observation_space, self.batch.action_space)
+            self._actions: np.ndarray | None = None
+            self._returns = np.zeros(num_arms)
+            self._lengths = np.zeros(num_arms, dtype=np.int64)
+            self._t0 = time.time()
+
+        def _flat(self, observations: np.ndarray) -> np.ndarray:
+            return observations.reshape(-1, OBS_DIM)
+
+        def reset(self) -> np.ndarray:
+            seed = self._seeds[0]
+            observations, _ = self.batch.reset(seed=seed)
+            self._reset_seeds()
+            self._returns[:] = 0.0
+            self._lengths[:] = 0
+            self.reset_infos = [{} for _ in range(self.num_envs)]
+            return self._flat(observations)
+
+        def step_async(self, actions: np.ndarray) -> None:
+            self._actions = np.asarray(actions, dtype=float).reshape(self.batch.num_arms, self.num_modules, 2)
+
+        def step_wait(self):
+            if self._actions is None:
+                raise RuntimeError("step_wait() called without step_async()")
+            observations, reward, terminated, truncated, infos = self.batch.step(self._actions)
+            self._actions = None
+            self._returns += reward
+            self._lengths += 1
+            n = self.num_modules
+            done = terminated | truncated
+            slot_infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+            if done.any():
+                final = infos["final_observation"]
+                elapsed = round(time.time() - self._t0, 6)
+                for arm in np.flatnonzero(done):
+                    episode = {"r": float(self._returns[arm]), "l": int(self._lengths[arm]), "t": elapsed}
+                    success = bool(terminated[arm])
+                    for module in range(n):
+                        slot_infos[arm * n + module] = {
+                            "terminal_observation": final[arm, module].copy(),
+                            "TimeLimit.truncated": bool(truncated[arm]),
+                            "is_success": success,
+                            "episode": dict(episode),
+                        }
+                self._returns[done] = 0.0
+                self._lengths[done] = 0
+            return (
+                self._flat(observations),
+                np.repeat(reward.astype(np.float32), n),
+                np.repeat(done, n),
+                slot_infos,
+            )
+
+        def close(self) -> None:
+            pass
+
+        def _indices(self, indices: Any) -> Sequence[int]:
+            if indices is None:
+                return range(self.num_envs)
+            if isinstance(indices, int):
+                return [indices]
+            return list(indices)
+
+        def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+            value = getattr(self, attr_name) if attr_name == "render_mode" else getattr(self.batch, attr_name)
+            return [value for _ in self._indices(indices)]
+
+        def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+            setattr(self.batch, attr_name, value)
+
+        def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any):
+            result = getattr(self.batch, method_name)(*method_args, **method_kwargs)
+            return [result for _ in self._indices(indices)]
+
+        def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+            return [False for _ in self._indices(indices)]
+
+    _MODULE_VEC_ENV = ModuleVecEnv
+    return ModuleVecEnv
+
+
+_MODULE_VEC_ENV: type | None = None
+
+
+def __getattr__(name: str) -> Any:
+    # ``from mdc_env.vector import ModuleVecEnv`` builds the class on first use, so importing
+    # this module never needs stable-baselines3.
+    if name == "ModuleVecEnv":
+        return module_vec_env_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
