@@ -1,0 +1,85 @@
+"""The short soak of CI: random morphologies, obstacles, failures and adversarial actions, every step checked."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import soak  # noqa: E402
+
+from mdc_env.arm import MAX_LENGTH, MIN_LENGTH  # noqa: E402
+
+
+@pytest.mark.slow
+def test_short_soak_finds_no_violation_and_leaks_no_client():
+    stats, figures = soak.run_soak(episodes=50, seed=12345, max_steps=40)
+    assert stats.violations == []
+    assert stats.episodes == 50 and stats.steps > 500
+    assert set(stats.policies) == set(soak.POLICIES)  # every action policy was exercised
+    assert figures["clients_after"] == figures["clients_before"]
+    assert stats.max_penetration <= soak.PENETRATION_BOUND
+
+
+def test_random_morphologies_cover_1_to_16_modules_within_the_length_range():
+    rng = np.random.default_rng(0)
+    counts, lengths = set(), []
+    for _ in range(300):
+        modules, _ = soak.random_modules(rng)
+        counts.add(len(modules))
+        lengths += [m.length for m in modules]
+    assert counts == set(range(1, 17))
+    assert MIN_LENGTH <= min(lengths) and max(lengths) <= MAX_LENGTH
+
+
+def test_soak_raises_only_torques_below_the_conservative_requirement():
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        modules, raised = soak.random_modules(rng)
+        need = soak.required_torque(modules)
+        assert all(m.max_torque >= n for m, n in zip(modules, need, strict=True))
+        assert raised == sum(m.max_torque > 200.0 for m in modules)
+
+
+def test_soak_check_flags_an_observation_outside_its_space(make_env):
+    env = make_env(scenario="random_reach", max_cycles=5)
+    obs, infos = env.reset(seed=0)
+    limits = soak._Limits(
+        env.arm.column("joint_limit")[:, None],
+        env.arm.column("max_velocity")[:, None],
+        env.arm.column("max_acceleration")[:, None],
+    )
+    stats = soak.SoakStats()
+    soak.check_step(env, stats, "clean", obs, infos, None, None, limits)
+    assert stats.violations == []
+    bad = {a: o.copy() for a, o in obs.items()}
+    bad["module_0"][0] = np.nan
+    bad["module_1"][soak.OBS["healthy"]] = 2.0
+    soak.check_step(env, stats, "broken", bad, infos, None, None, limits)
+    assert len(stats.violations) == 2 and all(v.startswith("broken") for v in stats.violations)
+
+
+def test_soak_check_flags_a_joint_beyond_its_velocity_limit(make_env):
+    env = make_env(scenario="random_reach", max_cycles=5)
+    obs, infos = env.reset(seed=0)
+    limits = soak._Limits(
+        env.arm.column("joint_limit")[:, None],
+        env.arm.column("max_velocity")[:, None],
+        env.arm.column("max_acceleration")[:, None],
+    )
+    fast = {a: o.copy() for a, o in obs.items()}
+    fast["module_3"][soak.OBS["joint_velocities"]] = 1.5 * env.arm.modules[3].max_velocity
+    stats = soak.SoakStats()
+    soak.check_step(env, stats, "fast", fast, infos, None, None, limits)
+    assert any("joint velocity [3," in v for v in stats.violations)
+
+
+def test_soak_main_prints_the_figures_and_exits_zero(capsys):
+    assert soak.main(["--episodes", "3", "--seed", "7", "--max-steps", "10"]) == 0
+    out = capsys.readouterr().out
+    for key in ("episodes", "steps", "violations           0", "RSS before / after"):
+        assert key in out
