@@ -18,6 +18,7 @@ name                              what it is
                                   EE from (450, 0, 386) mm to goal (150, 0, 500) mm
 ``random_reach``                  random start pose and a reachable random goal, no obstacles
 ``random_obstacles``              ``random_reach`` with 1–4 random bars and spheres clear of the start arm and the goal
+``blocking_bars``                 random start and goal with 1–2 bars across the straight way to the goal (in the arm's way)
 ================================  ==============================================================
 """
 
@@ -273,6 +274,47 @@ def _random_obstacles_sampler(rng: np.random.Generator, arm: ArmSpec):
     return angles, goal, tuple(obstacles)
 
 
+#: ``blocking_bars``: minimum start-to-goal distance of the end effector (fraction of the reach).
+BLOCKING_MIN_TRAVEL = 0.35
+
+
+def _bar_across(rng: np.random.Generator, a: np.ndarray, b: np.ndarray, fraction: float, half_length: float) -> Bar:
+    """A paper-radius bar through ``a + fraction·(b − a)``, perpendicular to ``b − a``, random about it."""
+    along = (b - a) / np.linalg.norm(b - a)
+    direction = rng.normal(size=3)
+    direction -= direction.dot(along) * along
+    direction /= np.linalg.norm(direction)
+    centre = a + fraction * (b - a)
+    return Bar(start=centre - half_length * direction, end=centre + half_length * direction, radius=PAPER_BAR_RADIUS)
+
+
+def _blocking_bars_sampler(rng: np.random.Generator, arm: ArmSpec):
+    """1-2 bars in the arm's way: the first crosses the straight start→goal path of the end effector,
+    the second (half the episodes) crosses the straight path from the arm's middle joint to the goal.
+
+    Bars are kept clear of the start arm by the sensor range and of the goal by 50 mm; a
+    sample that cannot be placed is redrawn.
+    """
+    margin = arm.column("sensor_range")[:, None]
+    middle = arm.num_modules // 2
+    for _ in range(1000):
+        angles = _random_pose(rng, arm)
+        origins, tips, start_ee = _arm_axes(arm, angles)
+        goal = _arm_axes(arm, _random_pose(rng, arm))[2]
+        if np.linalg.norm(goal - start_ee) < BLOCKING_MIN_TRAVEL * arm.reach:
+            continue
+        paths = [(start_ee, goal)]
+        if rng.random() < 0.5:
+            paths.append((origins[middle], goal))
+        bars = [_bar_across(rng, a, b, rng.uniform(0.35, 0.65), rng.uniform(0.25, 0.5) * arm.reach) for a, b in paths]
+        arrays = obstacle_arrays(bars)
+        clear_of_arm = np.all(link_obstacle_geometry(origins, tips, arrays)[0] > margin)
+        goal_gap = link_obstacle_geometry(goal[None], goal[None], arrays)[0]
+        if clear_of_arm and np.all(goal_gap > 0.05):
+            return angles, goal, tuple(bars)
+    raise RuntimeError("could not place blocking bars clear of the start arm and the goal")
+
+
 # -- registry -------------------------------------------------------------------------------
 def _paper_arm() -> ArmSpec:
     return uniform_arm(6, SIMULATION_MODULE)
@@ -321,6 +363,13 @@ _BASE: dict[str, Callable[[], Scenario]] = {
         "random_reach with 1-4 random bars and spheres, clear of the start arm (by the sensor range) and the goal.",
         _paper_arm(),
         _random_obstacles_sampler,
+        max_cycles=300,
+    ),
+    "blocking_bars": lambda: Scenario(
+        "blocking_bars",
+        "Random start and goal >= 35 % of the reach apart, with 1-2 bars across the straight way to the goal.",
+        _paper_arm(),
+        _blocking_bars_sampler,
         max_cycles=300,
     ),
 }

@@ -1,0 +1,349 @@
+"""Modular Decentralized Control (MDC), the paper's baseline (Vittor, Willgoss, Furukawa, sections 3-4).
+
+One controller per module. A module's command is computed from **its own agent's
+observation only** (see :data:`mdc_env.env.OBS`): the end effector ^iP_a and the
+goal ^iP_d in its frame, its own joint angles, its proximity sensor, its health and
+its hop count from the end effector. Nothing global is read; a module swapped for a
+longer one changes nobody else's input except through the geometry it observes.
+
+Sign convention (derived for this project's frames, proved in ``tests/test_mdc.py``)
+------------------------------------------------------------------------------------
+Module ``i``'s frame is ``F_i = F_{i-1} · Trans(0, 0, l_{i-1}) · Ry(θy) · Rx(θx)`` and the
+observation gives ^iP_a, ^iP_d in ``F_i`` (after the module's own rotation). The end
+effector is carried by the module, so its coordinates in ``F_i`` do not change when the
+module turns; turning by ``Δθx`` moves it, seen from the unturned frame, to
+``Rx(Δθx) · ^iP_a``. ``Rx(+α)`` maps ``(0, 0, 1)`` to ``(0, −sin α, cos α)``: the angle
+``atan2(y, z)`` *decreases* by ``α``. ``Ry(+β)`` maps ``(0, 0, 1)`` to ``(sin β, 0, cos β)``:
+``atan2(x, z)`` *increases* by ``β``. Aligning ^iP_a with ^iP_d therefore needs
+
+    Δθx = −[atan2(y_d, z_d) − atan2(y_a, z_a)]   (minus the paper's eq. 4)
+    Δθy = +[atan2(x_d, z_d) − atan2(x_a, z_a)]   (the paper's eq. 5)
+
+each wrapped by eq. 6. (The θy joint turns about ``Rx(−θx)·ŷ`` in ``F_i``, not exactly
+about the local y axis; eqs. 4-5 ignore this coupling and so does :func:`joint_goal`, as
+the paper does. The repel direction below uses the exact axes.)
+
+First-order response
+--------------------
+Commanded joint rate = rotational goal / τ, clipped per joint to the module's rated
+speed. τ is shortest at the end effector (``tau_end_effector``) and grows ×1.2 per
+module towards the base (section 4.2); a module reads its hop count from observation
+entry ``hops_to_end_effector``. The env's action is a fraction of the module's
+``max_velocity``, which is not in the observation: the controller is given the
+module's **rated speed** (``rated_speed``, default 40°/s, Table 1 of the paper and the
+project's module specs) and divides by it. A module whose real speed differs just
+sees a proportionally different gain (the env clips the fraction to [−1, 1]).
+
+Obstacle avoidance (``avoidance=``)
+-----------------------------------
+* ``"off"``: goal seeking only.
+* ``"literal"``: eq. 10 read literally: while the module's proximity sensor fires
+  (q = 0) the rotational goal is reversed, ``θ_new = 2(q − 0.5) · θ``.
+* ``"repel"``: the prose of section 4.2, "repel itself from the obstacle in the shortest
+  possible path moving away from the obstacle": while the sensor fires the module
+  turns, at ``repel_speed`` × rated speed, in the joint direction that increases the
+  distance between its link's closest axis point and the sensed obstacle point
+  fastest (the gradient of that distance with respect to its two joint angles).
+* ``broadcast=True`` (with ``"repel"``; section 3.3, "where individual link motions are
+  insufficient ... successive links can be activated through broadcast messages"):
+  a module whose sensor fires decides its own motion is insufficient when the obstacle
+  is inside ``broadcast_distance`` of its axis or the closest axis point lies in the
+  first ``broadcast_lever`` fraction of its link (its own rotation barely moves that
+  point). It then sends an avoidance request carrying its closest axis point and the
+  obstacle point to the module on its base side; each receiver moves its own joints to
+  push that arm point away (same gradient rule, in its frame) and relays it one hop
+  further, up to ``broadcast_depth`` hops. Requests live for the control step in which
+  they are sent (they are re-sent every step while the condition holds). Messages
+  travel hop by hop as in eqs. 2-3: the receiver maps points into its frame with the
+  sender's joint angles (part of the message) and its own link length.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from mdc_env.env import OBS, OBS_DIM
+from mdc_env.kinematics import module_rotation
+
+__all__ = [
+    "AVOIDANCE_MODES",
+    "AvoidanceRequest",
+    "MDCConfig",
+    "MDCController",
+    "JOINT_SIGN",
+    "joint_goal",
+    "literal_avoidance",
+    "paper_rotational_goal",
+    "relay_request",
+    "repel_direction",
+    "time_constant",
+    "wrap_angle",
+]
+
+AVOIDANCE_MODES = ("off", "literal", "repel")
+
+#: Multiply the paper's (eq. 4, eq. 5) by this to get (Δθx, Δθy) in this project's frames.
+JOINT_SIGN = np.array([-1.0, 1.0])
+
+
+# -- the paper's equations ---------------------------------------------------------------------
+def wrap_angle(theta: np.ndarray | float) -> np.ndarray:
+    """Eq. 6 in radians: ``θ + 2π`` if ``θ ≤ −π``, ``θ − 2π`` if ``θ > π``, else ``θ``.
+
+    One wrap, as in the paper: exact for differences of two ``atan2`` values, which lie
+    in ``(−2π, 2π)``; the result is in ``(−π, π]``.
+    """
+    theta = np.asarray(theta, dtype=float)
+    return np.where(theta > math.pi, theta - 2 * math.pi, np.where(theta <= -math.pi, theta + 2 * math.pi, theta))
+
+
+def paper_rotational_goal(p_a: np.ndarray, p_d: np.ndarray) -> np.ndarray:
+    """Eqs. 4-5 (with eq. 6) as printed: ``(θx, θy)`` in rad, shape ``(..., 2)``.
+
+    ``p_a``, ``p_d``: ``(..., 3)`` end effector and goal in the module frame (m). The
+    inverse tangents are four-quadrant (the paper's "(0, 360) range").
+    """
+    p_a = np.asarray(p_a, dtype=float)
+    p_d = np.asarray(p_d, dtype=float)
+    theta_x = wrap_angle(np.arctan2(p_d[..., 1], p_d[..., 2]) - np.arctan2(p_a[..., 1], p_a[..., 2]))
+    theta_y = wrap_angle(np.arctan2(p_d[..., 0], p_d[..., 2]) - np.arctan2(p_a[..., 0], p_a[..., 2]))
+    return np.stack([theta_x, theta_y], axis=-1)
+
+
+def joint_goal(p_a: np.ndarray, p_d: np.ndarray) -> np.ndarray:
+    """Joint-angle change ``(Δθx, Δθy)`` (rad) that turns ^iP_a towards ^iP_d in this project's frames."""
+    return JOINT_SIGN * paper_rotational_goal(p_a, p_d)
+
+
+def literal_avoidance(goal: np.ndarray, proximity: np.ndarray | float) -> np.ndarray:
+    """Eq. 10: ``2 · (q − 0.5) · goal`` with ``q = 1`` while the sensor is idle, ``q = 0`` while it fires."""
+    q = 1.0 - np.asarray(proximity, dtype=float)
+    return 2.0 * (q - 0.5)[..., None] * np.asarray(goal, dtype=float)
+
+
+def time_constant(hops: np.ndarray | float, tau_end_effector: float, growth: float = 1.2) -> np.ndarray:
+    """τ (s) of a module ``hops`` modules from the end effector: ``τ_EE · growth^hops`` (section 4.2)."""
+    return tau_end_effector * growth ** np.asarray(hops, dtype=float)
+
+
+def _theta_y_axis(theta_x: np.ndarray) -> np.ndarray:
+    """The θy joint axis in the module frame: ``Rx(−θx) · ŷ = (0, cos θx, −sin θx)``."""
+    theta_x = np.asarray(theta_x, dtype=float)
+    return np.stack([np.zeros_like(theta_x), np.cos(theta_x), -np.sin(theta_x)], axis=-1)
+
+
+def repel_direction(arm_point: np.ndarray, obstacle_point: np.ndarray, theta_x: np.ndarray | float) -> np.ndarray:
+    """Unit joint-rate direction ``(θx, θy)`` that moves ``arm_point`` away from ``obstacle_point`` fastest.
+
+    Both points are in the module frame (m), the module's joint at the origin. A point
+    fixed in the frame moves by ``x̂ × a`` per unit θx and by ``u_y × a`` per unit θy
+    (``u_y`` from :func:`_theta_y_axis`); the rates are the gradient of the distance,
+    ``(d̂ · (x̂ × a), d̂ · (u_y × a))``, normalised. Zero when the point cannot be moved
+    (it lies on the joint) or when it coincides with the obstacle point.
+    """
+    a = np.asarray(arm_point, dtype=float)
+    away = a - np.asarray(obstacle_point, dtype=float)
+    norm = np.linalg.norm(away, axis=-1, keepdims=True)
+    away = np.where(norm > 1e-9, away / np.maximum(norm, 1e-9), 0.0)
+    x_axis = np.broadcast_to(np.array([1.0, 0.0, 0.0]), a.shape)
+    y_axis = np.broadcast_to(_theta_y_axis(theta_x), a.shape)
+    grad = np.stack([np.sum(away * np.cross(x_axis, a), axis=-1), np.sum(away * np.cross(y_axis, a), axis=-1)], axis=-1)
+    g = np.linalg.norm(grad, axis=-1, keepdims=True)
+    return np.where(g > 1e-9, grad / np.maximum(g, 1e-9), 0.0)
+
+
+def closest_axis_point(obstacle_point: np.ndarray, link_length: float) -> np.ndarray:
+    """The point of the module's link axis ``[0, l]·ẑ`` nearest to a sensed point (module frame, m)."""
+    s = float(np.clip(obstacle_point[2], 0.0, link_length))
+    return np.array([0.0, 0.0, s])
+
+
+# -- broadcast messages ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class AvoidanceRequest:
+    """An avoidance broadcast as sent: points in *the sender's* frame (m) and the sender's joint angles.
+
+    ``arm_point`` is the sender's closest link-axis point to the obstacle (or a point it
+    relays), ``obstacle_point`` the obstacle point; ``sender_angles`` ``(θx, θy)`` (rad) let
+    the receiver map both into its own frame (eqs. 2-3); ``hops_left`` counts the modules
+    that still act on it, the receiver included.
+    """
+
+    arm_point: np.ndarray
+    obstacle_point: np.ndarray
+    sender_angles: np.ndarray
+    hops_left: int
+
+
+def relay_request(
+    arm_point: np.ndarray, obstacle_point: np.ndarray, sender_angles: np.ndarray, receiver_length: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Map two points from the sender's frame into its base-side neighbour's frame (eqs. 2-3).
+
+    ``^{i-1}p = Trans(0, 0, l_{i-1}) · Ry(θy_i) · Rx(θx_i) · ^ip``: the sender's joint angles
+    travel with the message, the receiver knows its own length ``l_{i-1}``.
+    """
+    rot = module_rotation(np.asarray(sender_angles, dtype=float))
+    offset = np.array([0.0, 0.0, receiver_length])
+    return rot @ arm_point + offset, rot @ obstacle_point + offset
+
+
+# -- the controller ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MDCConfig:
+    """Parameters shared by every module's controller (each applies them to its own data).
+
+    ``tau_end_effector`` (s): first-order time constant of the end-effector module;
+    ``tau_growth``: factor per hop towards the base (paper: 1.2);
+    ``rated_speed`` (rad/s): the module's rated joint speed, used to turn rad/s into the
+    env's fraction-of-max-velocity action (paper Table 1: 40°/s);
+    ``avoidance``: ``"off"``, ``"literal"`` (eq. 10) or ``"repel"`` (prose);
+    ``repel_speed``: repel rate as a fraction of the rated speed;
+    ``broadcast``: relay avoidance to base-side modules (only with ``"repel"``);
+    ``broadcast_depth``: hops a request travels; ``broadcast_distance`` (m) and
+    ``broadcast_lever`` (fraction of the link): when a module's own motion counts as insufficient.
+    """
+
+    tau_end_effector: float = 0.25
+    tau_growth: float = 1.2
+    rated_speed: float = math.radians(40.0)
+    avoidance: str = "repel"
+    repel_speed: float = 1.0
+    broadcast: bool = False
+    broadcast_depth: int = 2
+    broadcast_distance: float = 0.025
+    broadcast_lever: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.avoidance not in AVOIDANCE_MODES:
+            raise ValueError(f"avoidance must be one of {AVOIDANCE_MODES}, got {self.avoidance!r}")
+        for name in ("tau_end_effector", "tau_growth", "rated_speed", "repel_speed"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"MDCConfig.{name} must be a positive finite number, got {value!r}")
+        if self.broadcast and self.avoidance != "repel":
+            raise ValueError("broadcast=True needs avoidance='repel' (the relayed request is a repel motion)")
+        if int(self.broadcast_depth) < 1:
+            raise ValueError(f"broadcast_depth must be at least 1, got {self.broadcast_depth!r}")
+
+
+class MDCController:
+    """The paper's MDC as a policy: one identical local controller per module.
+
+    ``predict(observation)`` takes one module's 18-entry observation (or a batch of them,
+    one per row) and returns its action, SB3 style, so MDC is evaluated exactly like a
+    shared trained policy. ``act(observations)`` takes the parallel env's observation dict
+    and returns the action dict; only this form carries broadcast messages between
+    neighbouring modules (``predict`` on a single observation has nobody to talk to).
+    """
+
+    name = "mdc"
+
+    def __init__(self, config: MDCConfig | None = None, **overrides: Any) -> None:
+        base = config or MDCConfig()
+        self.config = replace(base, **overrides) if overrides else base
+
+    # -- one module -----------------------------------------------------------------------------
+    def goal_rates(self, obs: np.ndarray) -> np.ndarray:
+        """Joint rates (rad/s) from eqs. 4-6 and the first-order response, before avoidance."""
+        cfg = self.config
+        goal = joint_goal(obs[OBS["ee_position"]], obs[OBS["goal_position"]])
+        tau = time_constant(obs[OBS["hops_to_end_effector"]][0], cfg.tau_end_effector, cfg.tau_growth)
+        return goal / tau
+
+    def module_action(
+        self, obs: np.ndarray, requests: tuple[AvoidanceRequest, ...] = ()
+    ) -> tuple[np.ndarray, list[AvoidanceRequest]]:
+        """One module's action (fraction of rated speed, per joint in [−1, 1]) and the requests it sends.
+
+        ``requests`` are broadcasts received from the end-effector-side neighbour, in its
+        frame; this module maps them into its own with its own link length. The returned
+        requests are in this module's frame, for its base-side neighbour.
+        """
+        obs = np.asarray(obs, dtype=float)
+        if obs.shape != (OBS_DIM,):
+            raise ValueError(f"a module observation has shape ({OBS_DIM},), got {obs.shape}")
+        if obs[OBS["healthy"]][0] < 0.5:
+            return np.zeros(2), []  # a failed module's brake is locked; it neither moves nor relays
+        cfg = self.config
+        rated = cfg.rated_speed
+        fires = obs[OBS["proximity"]][0] > 0.5
+        angles = obs[OBS["joint_angles"]]
+        rates = self.goal_rates(obs)
+        outgoing: list[AvoidanceRequest] = []
+        if cfg.avoidance == "literal":
+            rates = literal_avoidance(rates, float(fires))
+        elif cfg.avoidance == "repel":
+            directions = []
+            if fires:
+                length = obs[OBS["link_length"]][0]
+                point = obs[OBS["obstacle_point"]]
+                arm_point = closest_axis_point(point, length)
+                directions.append(repel_direction(arm_point, point, angles[0]))
+                if cfg.broadcast and self._own_motion_insufficient(obs, arm_point):
+                    outgoing.append(AvoidanceRequest(arm_point, point, angles.copy(), int(cfg.broadcast_depth)))
+            for request in requests:
+                arm_point, point = relay_request(
+                    request.arm_point, request.obstacle_point, request.sender_angles, obs[OBS["link_length"]][0]
+                )
+                directions.append(repel_direction(arm_point, point, angles[0]))
+                if request.hops_left > 1:
+                    outgoing.append(AvoidanceRequest(arm_point, point, angles.copy(), request.hops_left - 1))
+            if directions:
+                total = np.sum(directions, axis=0)
+                norm = np.linalg.norm(total)
+                rates = cfg.repel_speed * rated * (total / norm if norm > 1e-9 else total)
+        return np.clip(rates / rated, -1.0, 1.0), outgoing
+
+    def _own_motion_insufficient(self, obs: np.ndarray, arm_point: np.ndarray) -> bool:
+        cfg = self.config
+        too_close = obs[OBS["obstacle_distance"]][0] < cfg.broadcast_distance
+        short_lever = arm_point[2] < cfg.broadcast_lever * obs[OBS["link_length"]][0]
+        return bool(too_close or short_lever)
+
+    # -- SB3-style and multi-agent interfaces ---------------------------------------------------
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """SB3-style: ``(18,)`` or ``(B, 18)`` module observations → ``(2,)`` or ``(B, 2)`` actions, ``None``.
+
+        Every row is one module acting on its own observation (no broadcast). MDC is
+        deterministic and stateless; ``state``/``episode_start``/``deterministic`` exist
+        for interface compatibility.
+        """
+        obs = np.asarray(observation, dtype=float)
+        if obs.ndim == 1:
+            return self.module_action(obs)[0].astype(np.float32), None
+        if obs.ndim != 2:
+            raise ValueError(f"observation must have shape ({OBS_DIM},) or (B, {OBS_DIM}), got {obs.shape}")
+        return np.stack([self.module_action(row)[0] for row in obs]).astype(np.float32), None
+
+    def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Parallel-env form: every module's action from its own observation (and, with broadcast, messages).
+
+        Messages flow from the end effector towards the base (the paper's one-way
+        information flow). A module's base-side neighbour is the one whose observed hop
+        count is one larger: that is how the modules are wired, no global index is used.
+        """
+        if not self.config.broadcast:
+            return {agent: self.module_action(obs)[0].astype(np.float32) for agent, obs in observations.items()}
+        by_hops = sorted(observations, key=lambda a: float(observations[a][OBS["hops_to_end_effector"]][0]))
+        actions: dict[str, np.ndarray] = {}
+        inbox: tuple[AvoidanceRequest, ...] = ()
+        for agent in by_hops:
+            action, outgoing = self.module_action(observations[agent], inbox)
+            actions[agent] = action.astype(np.float32)
+            inbox = tuple(outgoing)  # the wire to the next module towards the base
+        return actions
+
+    def reset(self, env: Any = None, seed: int | None = None) -> None:
+        """Nothing to reset: MDC keeps no state between steps."""

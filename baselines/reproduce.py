@@ -1,0 +1,176 @@
+"""``mdc-eval reproduce``: the paper's four experiments with MDC, and the benchmark tables.
+
+Writes into ``--out`` (default ``docs/results``):
+
+* ``mdc_<scenario>.png`` (+ ``_path``, ``_angles``, ``_end_effector``) for ``paper_reach``,
+  ``paper_long_third_link``, ``paper_link_failure`` and ``paper_two_bars`` (figs. 4-7),
+  and ``mdc_paper_two_bars.gif``;
+* ``results.md``: the paper table (one deterministic episode per scenario, seed 0, every
+  avoidance variant on ``paper_two_bars``), the benchmark (``--episodes`` seeded episodes of
+  MDC and DLS on ``random_reach`` and of every MDC avoidance variant and DLS on
+  ``blocking_bars``) and the τ sweep behind MDC's default time constants;
+* ``results.json``: every summary and every per-episode row.
+
+Everything in those files comes from this command; re-run it after changing a controller.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from baselines.evaluate import (
+    EpisodeResult,
+    _json_ready,
+    aggregate,
+    format_table,
+    record_video,
+    run_episodes,
+    table_row,
+    write_figures,
+)
+from baselines.mdc import MDCConfig, MDCController
+from baselines.reference import DLSController
+
+__all__ = ["MDC_VARIANTS", "reproduce_command"]
+
+PAPER_SCENARIOS = ("paper_reach", "paper_long_third_link", "paper_link_failure", "paper_two_bars")
+
+#: The avoidance variants measured on the obstacle scenarios: (label, config).
+MDC_VARIANTS: tuple[tuple[str, MDCConfig], ...] = (
+    ("mdc avoidance=off", MDCConfig(avoidance="off")),
+    ("mdc avoidance=literal (eq. 10)", MDCConfig(avoidance="literal")),
+    ("mdc avoidance=repel (default)", MDCConfig(avoidance="repel")),
+    ("mdc repel + broadcast (2 hops)", MDCConfig(avoidance="repel", broadcast=True, broadcast_depth=2)),
+    ("mdc repel + broadcast (to the base)", MDCConfig(avoidance="repel", broadcast=True, broadcast_depth=5)),
+)
+
+TAU_SWEEP = (0.1, 0.25, 0.5, 1.0)
+GROWTH_SWEEP = (1.0, 1.2)
+
+
+def _paper_section(out: Path, log) -> tuple[str, list[dict[str, Any]]]:
+    rows, records = [], []
+    for scenario in PAPER_SCENARIOS:
+        results = run_episodes(MDCController(), scenario, 1, 0, label="mdc", record_first=True)
+        traj = results[0].trajectory
+        assert traj is not None
+        for path in write_figures(traj, out, f"mdc_{scenario}"):
+            log(f"wrote {path}")
+        rows.append(table_row("mdc", scenario, aggregate(results)))
+        records.append(_record("mdc", scenario, results))
+    for label, config in MDC_VARIANTS:
+        if config == MDCConfig():
+            continue  # the default is the paper_two_bars row above
+        results = run_episodes(MDCController(config), "paper_two_bars", 1, 0, label=label)
+        rows.append(table_row(label, "paper_two_bars", aggregate(results)))
+        records.append(_record(label, "paper_two_bars", results))
+    for label, policy in (("dls", DLSController()),):
+        for scenario in PAPER_SCENARIOS:
+            results = run_episodes(policy, scenario, 1, 0, label=label)
+            rows.append(table_row(label, scenario, aggregate(results)))
+            records.append(_record(label, scenario, results))
+    video, count = record_video(MDCController(), "paper_two_bars", 0, out / "mdc_paper_two_bars.gif", frame_every=2)
+    log(f"wrote {video} ({count} frames)")
+    return format_table(rows, markdown=True), records
+
+
+def _benchmark_section(episodes: int, seed: int, progress: bool) -> tuple[str, list[dict[str, Any]]]:
+    runs: list[tuple[str, Any, str]] = [
+        ("mdc", MDCController(), "random_reach"),
+        ("dls", DLSController(), "random_reach"),
+    ]
+    runs += [(label, MDCController(config), "blocking_bars") for label, config in MDC_VARIANTS]
+    runs.append(("dls", DLSController(), "blocking_bars"))
+    rows, records = [], []
+    for label, policy, scenario in runs:
+        results = run_episodes(policy, scenario, episodes, seed, label=label, progress=progress)
+        rows.append(table_row(label, scenario, aggregate(results)))
+        records.append(_record(label, scenario, results))
+    return format_table(rows, markdown=True), records
+
+
+def _tau_section(episodes: int, seed: int) -> tuple[str, list[dict[str, Any]]]:
+    head = "| τ_EE (s) | growth | paper_reach | paper_long_third_link | paper_link_failure | random_reach success |"
+    lines = [head, "|---|---|---|---|---|---|"]
+    records = []
+    for tau in TAU_SWEEP:
+        for growth in GROWTH_SWEEP:
+            config = MDCConfig(tau_end_effector=tau, tau_growth=growth)
+            cells = []
+            for scenario in PAPER_SCENARIOS[:3]:
+                result = run_episodes(MDCController(config), scenario, 1, 0)[0]
+                cells.append(_paper_cell(result))
+            results = run_episodes(MDCController(config), "random_reach", episodes, seed)
+            summary = aggregate(results)
+            cells.append(f"{100 * summary['success_rate']:.0f} % of {episodes}")
+            lines.append(f"| {tau} | {growth} | " + " | ".join(cells) + " |")
+            records.append({"tau_end_effector": tau, "tau_growth": growth, "random_reach": summary})
+    return "\n".join(lines), records
+
+
+def _paper_cell(result: EpisodeResult) -> str:
+    if result.success:
+        return f"{result.time_to_goal_s:.1f} s"
+    return f"missed ({result.final_distance_mm:.0f} mm)"
+
+
+def _record(label: str, scenario: str, results: Sequence[EpisodeResult]) -> dict[str, Any]:
+    return {
+        "policy": label,
+        "scenario": scenario,
+        "summary": aggregate(results),
+        "episodes": [r.row() for r in results],
+    }
+
+
+def reproduce_command(argv: Sequence[str] | None = None, log=print) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(prog="mdc-eval reproduce", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("docs/results"), help="output directory")
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per benchmark row")
+    parser.add_argument("--sweep-episodes", type=int, default=20, help="random_reach episodes per τ-sweep row")
+    parser.add_argument("--seed", type=int, default=0, help="first reset seed of the benchmark")
+    parser.add_argument("--skip-benchmark", action="store_true", help="only the paper scenarios")
+    parser.add_argument("--skip-sweep", action="store_true", help="no τ sweep")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    command = "mdc-eval reproduce " + " ".join(argv or [])
+    started = time.perf_counter()
+    default = MDCConfig()
+    sections = [
+        "# Results\n",
+        f"Generated by `{command.strip()}` — do not edit by hand.\n",
+        f"MDC defaults: τ_EE = {default.tau_end_effector} s, ×{default.tau_growth} per hop towards the base, "
+        f"rated speed {default.rated_speed:.4f} rad/s, avoidance `{default.avoidance}`. "
+        "Success = end effector within the scenario's tolerance (10 mm) of the goal before the episode "
+        "ends (30 s for the paper scenarios and `blocking_bars`, 20 s for `random_reach`). "
+        "Time to goal: mean ± std over successful episodes. 'success w/o contact': reached the goal "
+        "and never touched an obstacle (PyBullet lets an arm that touches a bar slide along it, "
+        "so plain success overstates avoidance).\n",
+    ]
+    data: dict[str, Any] = {"command": command.strip()}
+    table, data["paper"] = _paper_section(args.out, log)
+    sections += ["## The paper's experiments (one episode each, seed 0)\n", table + "\n"]
+    if not args.skip_benchmark:
+        table, data["benchmark"] = _benchmark_section(args.episodes, args.seed, not args.no_progress)
+        sections += [f"## Benchmark ({args.episodes} episodes, seeds {args.seed}–{args.seed + args.episodes - 1})\n"]
+        sections += [table + "\n"]
+    if not args.skip_sweep:
+        table, data["tau_sweep"] = _tau_section(args.sweep_episodes, args.seed)
+        sections += [
+            "## τ sweep (paper scenarios: time to goal; random_reach: success rate)\n",
+            "The paper gives no time constants; MDC's default is the best row of this sweep.\n",
+            table + "\n",
+        ]
+    sections.append(f"Wall time of this command: {time.perf_counter() - started:.0f} s.\n")
+    markdown = "\n".join(sections)
+    (args.out / "results.md").write_text(markdown)
+    (args.out / "results.json").write_text(json.dumps(_json_ready(data), indent=1) + "\n")
+    log(markdown)
+    log(f"wrote {args.out / 'results.md'} and {args.out / 'results.json'}")
+    return data
