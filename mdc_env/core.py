@@ -362,18 +362,19 @@ def read(
         obstacle_distance = np.broadcast_to(sensor_range, (b, n)).copy()
         clearance = np.full(b, np.inf)
     else:
-        axis_distance, axis_point, core_point = pose.axis_distance, pose.axis_point, pose.core_point
-        nearest = np.argmin(axis_distance, axis=2)[..., None]  # (B, N, 1)
-        nearest_distance = np.take_along_axis(axis_distance, nearest, axis=2)[..., 0]  # (B, N)
+        m = obstacles.count
+        # The nearest obstacle of every link, by flat fancy indexing (cheaper than take_along_axis).
+        flat = np.argmin(pose.axis_distance, axis=2).ravel() + np.arange(b * n) * m
+        nearest_distance = pose.axis_distance.reshape(-1)[flat].reshape(b, n)
         proximity = nearest_distance <= sensor_range
         # Surface point: from the obstacle's core towards the link axis, by the obstacle's radius.
-        core = np.take_along_axis(core_point, nearest[..., None], axis=2)[:, :, 0]
-        towards = np.take_along_axis(axis_point, nearest[..., None], axis=2)[:, :, 0] - core
-        radius = np.take_along_axis(obstacles.radii, nearest[..., 0], axis=1)  # (B, N)
-        norm = np.sqrt(np.einsum("bnk,bnk->bn", towards, towards))
-        surface = core + towards * (radius / np.maximum(norm, 1e-12))[..., None]
+        core = pose.core_point.reshape(-1, 3)[flat]
+        towards = pose.axis_point.reshape(-1, 3)[flat] - core
+        radius = np.broadcast_to(obstacles.radii[:, None, :], (b, n, m)).reshape(-1)[flat]
+        norm = np.sqrt(np.einsum("ik,ik->i", towards, towards))
+        surface = (core + towards * (radius / np.maximum(norm, 1e-12))[:, None]).reshape(b, n, 3)
         local = np.einsum("bnji,bnj->bni", rotations, surface - origins)
-        obstacle_point = np.where(proximity[..., None], local, 0.0)
+        obstacle_point = local * proximity[..., None]
         obstacle_distance = np.minimum(np.maximum(nearest_distance, 0.0), sensor_range)
         clearance = np.min(nearest_distance - constants.radii, axis=1)
     return Readings(

@@ -14,9 +14,12 @@ its axis and every obstacle a capsule (:mod:`mdc_env.obstacles`).
   keeps every link outside (bisection to ``2⁻⁸`` of the step, then the largest
   verified fraction), and its joint velocities are reported as ``α · v``. The arm so
   stops at the surface instead of passing through, as PyBullet's rigid contacts stop
-  it; unlike PyBullet it does not slide along the obstacle during that step (every
-  joint of the arm is scaled by the same ``α``). Motion away from an obstacle is
-  never blocked, because it does not penetrate.
+  it (``tests/test_kinematic.py``: both touch at the same step, within 2 mm). Motion
+  away from an obstacle is never blocked, because it does not penetrate. What differs
+  is what happens while a joint keeps pushing: PyBullet's motors are torque-limited
+  (``max_torque``), so a pushing joint back-drives the others and the arm wraps round
+  or slides along the obstacle; the kinematic arm stays stopped (every joint of the arm
+  is scaled by the same ``α``) until the command turns away.
 * **Contact reports.** A module touches an obstacle while its link surface is within
   :data:`CONTACT_MARGIN` of the obstacle surface. PyBullet (this project's settings)
   reports a contact at a 1.0 mm gap and none at 1.5 mm, so the margin is 1 mm.

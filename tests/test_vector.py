@@ -1,0 +1,147 @@
+"""The batched env and its SB3 VecEnv: identical to the single env, autoreset, seeding, SB3 infos."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mdc_env
+from mdc_env.vector import BatchedArmEnv
+
+
+def _single_env_for(batch: BatchedArmEnv, k: int, scenario: str, max_cycles: int):
+    ep = batch.episodes[k]
+    env = mdc_env.parallel_env(scenario=scenario, backend="kinematic", max_cycles=max_cycles)
+    obs, _ = env.reset(
+        options={
+            "joint_angles": ep.joint_angles,
+            "goal": ep.goal,
+            "obstacles": list(ep.obstacles),
+            "failures": list(ep.failures),
+        }
+    )
+    return env, np.stack(list(obs.values()))
+
+
+@pytest.mark.parametrize("scenario", ["random_obstacles", "paper_link_failure", "paper_two_bars"])
+def test_batched_env_equals_the_single_kinematic_env_arm_by_arm(scenario):
+    arms, cycles = 3, 40
+    batch = BatchedArmEnv(arms, scenario, seed=5, max_cycles=cycles)
+    obs, _ = batch.reset()
+    singles = []
+    for k in range(arms):
+        env, first = _single_env_for(batch, k, scenario, cycles)
+        np.testing.assert_allclose(first, obs[k], rtol=0, atol=1e-6)
+        singles.append(env)
+    rng = np.random.default_rng(0)
+    for _ in range(cycles):
+        actions = rng.uniform(-1.5, 1.5, (arms, batch.num_modules, 2))  # beyond ±1: clipped the same way
+        obs, reward, terminated, truncated, infos = batch.step(actions)
+        final = infos.get("final_observation", obs)
+        for k, env in enumerate(singles):
+            if not env.agents:
+                continue
+            o, r, te, tr, inf = env.step({a: actions[k, i] for i, a in enumerate(env.possible_agents)})
+            # Equal up to rounding: padding obstacles change the shapes numpy sums over.
+            np.testing.assert_allclose(np.stack(list(o.values())), final[k], rtol=0, atol=1e-6)
+            assert r["module_0"] == pytest.approx(reward[k], abs=1e-12)
+            assert (te["module_0"], tr["module_0"]) == (terminated[k], truncated[k])
+            source = infos["final_info"] if (terminated[k] or truncated[k]) else infos
+            assert inf["module_0"]["collisions"] == source["collisions"][k]
+            assert inf["module_0"]["min_clearance"] == pytest.approx(source["min_clearance"][k], abs=1e-12)
+            assert inf["module_0"]["reward_terms"]["collision"] == source["reward_collision"][k]
+            if env.agents:
+                np.testing.assert_allclose(env.state(), batch.state()[k], rtol=0, atol=1e-6)
+    for env in singles:
+        env.close()
+
+
+def test_finished_arms_restart_at_once_and_report_their_last_observation():
+    batch = BatchedArmEnv(4, "random_reach", seed=1, max_cycles=5)
+    batch.reset()
+    zero = np.zeros((4, batch.num_modules, 2))
+    for _ in range(4):
+        _, _, _, truncated, infos = batch.step(zero)
+        assert not truncated.any() and "final_observation" not in infos
+    first_goals = batch.goal.copy()
+    obs, _, terminated, truncated, infos = batch.step(zero)
+    assert truncated.all() and not terminated.any()
+    assert (batch.cycle == 0).all()  # already in the next episode
+    assert not np.allclose(batch.goal, first_goals)
+    np.testing.assert_array_equal(infos["time"], 0.0)  # the infos of the fresh episodes
+    np.testing.assert_allclose(infos["final_info"]["time"], 0.5)
+    assert not np.array_equal(infos["final_observation"], obs)
+
+
+def test_seeded_batches_repeat_and_their_arms_differ():
+    runs = []
+    for _ in range(2):
+        batch = BatchedArmEnv(3, "random_obstacles", seed=7)
+        obs, _ = batch.reset()
+        runs.append((obs, batch.goal.copy()))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert len({tuple(g) for g in runs[0][1]}) == 3
+    other = BatchedArmEnv(3, "random_obstacles", seed=8)
+    other.reset()
+    assert not np.allclose(other.goal, runs[0][1])
+
+
+def test_arms_with_more_obstacles_after_a_reset_are_repadded():
+    batch = BatchedArmEnv(6, "random_obstacles", seed=3, max_cycles=2)
+    batch.reset()
+    counts = set()
+    for _ in range(20):
+        batch.step(np.zeros((6, batch.num_modules, 2)))
+        counts.add(batch.physics.obstacles.count)
+        for k in range(6):
+            assert batch.physics.obstacles.valid[k].sum() == len(batch.episodes[k].obstacles)
+    assert max(counts) >= 3
+
+
+def test_batched_env_rejects_bad_actions():
+    batch = BatchedArmEnv(2, "paper_reach", seed=0)
+    batch.reset()
+    with pytest.raises(ValueError, match="shape"):
+        batch.step(np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        batch.step(np.full((2, 6, 2), np.nan))
+
+
+def test_module_vec_env_slots_are_modules_with_sb3_episode_infos():
+    pytest.importorskip("stable_baselines3")
+    from mdc_env.vector import ModuleVecEnv
+
+    venv = ModuleVecEnv(num_arms=2, scenario="random_reach", seed=0, max_cycles=3)
+    assert venv.num_envs == 12
+    obs = venv.reset()
+    assert obs.shape == (12, 18)
+    total = np.zeros(12)
+    for _ in range(3):
+        obs, rewards, dones, infos = venv.step(np.zeros((12, 2), dtype=np.float32))
+        total += rewards
+        assert rewards.shape == (12,) and dones.shape == (12,)
+        assert (rewards.reshape(2, 6) == rewards.reshape(2, 6)[:, :1]).all()  # one team reward per arm
+    assert dones.all()
+    for k, info in enumerate(infos):
+        assert info["TimeLimit.truncated"] is True
+        assert info["terminal_observation"].shape == (18,)
+        assert info["episode"]["l"] == 3
+        assert info["episode"]["r"] == pytest.approx(total[k], rel=1e-5)
+    # Module k % 6 of arm k // 6: hop counts run 5 … 0 along each arm.
+    np.testing.assert_array_equal(obs[:6, 16], np.arange(5, -1, -1))
+
+
+def test_module_vec_env_trains_sb3_ppo_and_reseeds():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from mdc_env.vector import ModuleVecEnv
+
+    venv = ModuleVecEnv(num_arms=2, scenario="random_reach", max_cycles=10)
+    venv.seed(11)
+    first = venv.reset()
+    venv.seed(11)
+    np.testing.assert_array_equal(venv.reset(), first)
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=2 * 12 * 16)
+    assert len(model.ep_info_buffer) > 0
