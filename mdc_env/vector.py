@@ -15,10 +15,14 @@ slots), so one policy is shared by all modules, as in the PettingZoo → SB3 bri
 * action per slot: ``Box(-1, 1, (2,))``, the module's ``(θx, θy)`` rate fraction;
 * reward per slot: the arm's team reward; ``done`` for all of an arm's slots together;
 * at episode end, each slot's info holds ``terminal_observation`` (its last
-  observation before the reset), ``TimeLimit.truncated`` (True when the episode hit
-  ``max_cycles`` without success), ``is_success`` and ``episode = {"r": return,
-  "l": length, "t": seconds since the VecEnv was made}`` (as SB3's ``Monitor`` writes
-  it, so ``VecMonitor`` is not needed). Slot ``k`` is module ``k % N`` of arm ``k // N``.
+  observation before the reset) and ``TimeLimit.truncated`` (True when the episode hit
+  ``max_cycles`` without success); the arm's *reporting slot* (its base module,
+  ``module_0``) also holds ``is_success`` and ``episode = {"r": return, "l": length,
+  "t": seconds since the VecEnv was made}`` (as SB3's ``Monitor`` writes it), so SB3's
+  ``ep_info_buffer`` counts every arm-episode once, the convention of
+  :class:`training.bridge.ModuleVecEnv`. Slot ``k`` is module ``k % N`` of arm ``k // N``.
+
+:func:`make_vec_env` is the factory ``training/`` calls (``--vec batched``).
 
 Usage::
 
@@ -46,7 +50,7 @@ from mdc_env.scenarios import Episode, Scenario, make_scenario
 from mdc_env.sim.kinematic import KinematicBatch
 
 # ModuleVecEnv is reachable as an attribute (built lazily), not through ``import *``.
-__all__ = ["BatchedArmEnv", "module_vec_env_class"]
+__all__ = ["BatchedArmEnv", "make_vec_env", "module_vec_env_class"]
 
 
 def _observation_space() -> spaces.Box:
@@ -71,6 +75,7 @@ class BatchedArmEnv:
         control_dt: one step (s).
         reward_weights: as :class:`ModularArmEnv`.
         terminate_on_success: end an arm's episode when it reaches the goal.
+        backend: must be ``"kinematic"`` (accepted so ModularArmEnv keyword dicts can be reused).
         **overrides: scenario overrides (``num_modules``, ``goal``, ``obstacles``, …), as
             :func:`mdc_env.scenarios.make_scenario`.
 
@@ -87,8 +92,11 @@ class BatchedArmEnv:
         control_dt: float = 0.1,
         reward_weights: Mapping[str, float] | None = None,
         terminate_on_success: bool = True,
+        backend: str = "kinematic",
         **overrides: Any,
     ) -> None:
+        if backend != "kinematic":
+            raise ValueError(f"BatchedArmEnv runs the kinematic backend only, got backend={backend!r}")
         if isinstance(num_arms, bool) or int(num_arms) != num_arms or num_arms < 1:
             raise ValueError(f"num_arms must be a positive integer, got {num_arms!r}")
         if isinstance(scenario, Scenario):
@@ -345,15 +353,18 @@ def module_vec_env_class() -> type:
                 final = infos["final_observation"]
                 elapsed = round(time.time() - self._t0, 6)
                 for arm in np.flatnonzero(done):
-                    episode = {"r": float(self._returns[arm]), "l": int(self._lengths[arm]), "t": elapsed}
-                    success = bool(terminated[arm])
                     for module in range(n):
                         slot_infos[arm * n + module] = {
                             "terminal_observation": final[arm, module].copy(),
                             "TimeLimit.truncated": bool(truncated[arm]),
-                            "is_success": success,
-                            "episode": dict(episode),
                         }
+                    # The reporting slot (module 0) carries the arm-episode statistics, once.
+                    slot_infos[arm * n]["is_success"] = bool(terminated[arm])
+                    slot_infos[arm * n]["episode"] = {
+                        "r": float(self._returns[arm]),
+                        "l": int(self._lengths[arm]),
+                        "t": elapsed,
+                    }
                 self._returns[done] = 0.0
                 self._lengths[done] = 0
             return (
@@ -392,6 +403,15 @@ def module_vec_env_class() -> type:
 
 
 _MODULE_VEC_ENV: type | None = None
+
+
+def make_vec_env(num_arms: int, scenario: str | Scenario = "random_reach", **kwargs: Any) -> Any:
+    """A :class:`ModuleVecEnv` of ``num_arms`` kinematic arms (needs stable-baselines3).
+
+    ``kwargs`` are :class:`BatchedArmEnv`'s (``seed``, ``control_dt``, ``reward_weights``,
+    ``terminate_on_success``, ``backend="kinematic"``) and scenario overrides (``max_cycles``, …).
+    """
+    return module_vec_env_class()(num_arms, scenario, **kwargs)
 
 
 def __getattr__(name: str) -> Any:

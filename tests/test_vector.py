@@ -125,8 +125,11 @@ def test_module_vec_env_slots_are_modules_with_sb3_episode_infos():
     for k, info in enumerate(infos):
         assert info["TimeLimit.truncated"] is True
         assert info["terminal_observation"].shape == (18,)
-        assert info["episode"]["l"] == 3
-        assert info["episode"]["r"] == pytest.approx(total[k], rel=1e-5)
+        if k % 6 == 0:  # the reporting slot of each arm: one episode record per arm-episode
+            assert info["episode"]["l"] == 3 and info["is_success"] is False
+            assert info["episode"]["r"] == pytest.approx(total[k], rel=1e-5)
+        else:
+            assert "episode" not in info and "is_success" not in info
     # Module k % 6 of arm k // 6: hop counts run 5 … 0 along each arm.
     np.testing.assert_array_equal(obs[:6, 16], np.arange(5, -1, -1))
 
@@ -135,13 +138,13 @@ def test_module_vec_env_trains_sb3_ppo_and_reseeds():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
 
-    from mdc_env.vector import ModuleVecEnv
+    from mdc_env.vector import make_vec_env
 
-    venv = ModuleVecEnv(num_arms=2, scenario="random_reach", max_cycles=10)
+    venv = make_vec_env(num_arms=2, scenario="random_reach", max_cycles=10, backend="kinematic")
     venv.seed(11)
     first = venv.reset()
     venv.seed(11)
     np.testing.assert_array_equal(venv.reset(), first)
     model = PPO("MlpPolicy", venv, n_steps=16, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.learn(total_timesteps=2 * 12 * 16)
-    assert len(model.ep_info_buffer) > 0
+    assert len(model.ep_info_buffer) == 2 * (2 * 16 // 10)  # each arm-episode counted once
