@@ -57,8 +57,9 @@ POLICY_NAMES = ("mdc", "random", "zero", "dls")
 class SB3Policy:
     """A saved stable-baselines3 model behind the common ``reset``/``act``/``predict`` interface.
 
-    Decentralized (observation space of shape ``(18,)``): all modules' observations are
-    stacked and fed to the one shared policy in a single batched ``predict``. Centralized
+    Decentralized (observation space of shape ``(18,)``, or ``(22,)`` for a model trained on
+    :func:`training.features.with_error_features`): all modules' observations are stacked
+    and fed to the one shared policy in a single batched ``predict``. Centralized
     (observation of the global ``state()``): one ``(2N,)`` action split across modules.
     """
 
@@ -66,7 +67,9 @@ class SB3Policy:
         self.model = model
         self.name = name
         self._env: ModularArmEnv | None = None
-        self.decentralized = tuple(model.observation_space.shape) == (OBS_DIM,)
+        shape = tuple(model.observation_space.shape)
+        self._features = _feature_fn(shape)
+        self.decentralized = shape == (OBS_DIM,) or self._features is not None
 
     def reset(self, env: Any = None, seed: int | None = None) -> None:
         self._env = getattr(env, "parallel", env)
@@ -85,6 +88,8 @@ class SB3Policy:
         agents = list(observations)
         if self.decentralized:
             batch = np.stack([np.asarray(observations[a], dtype=np.float32) for a in agents])
+            if self._features is not None:
+                batch = self._features(batch)
             actions, _ = self.model.predict(batch, deterministic=True)
             return {a: np.asarray(actions[k], dtype=np.float32).reshape(2) for k, a in enumerate(agents)}
         if self._env is None:
@@ -93,6 +98,15 @@ class SB3Policy:
         rows = np.asarray(action, dtype=np.float32).reshape(-1, 2)
         order = self._env.possible_agents
         return {a: rows[order.index(a)] for a in agents}
+
+
+def _feature_fn(shape: tuple[int, ...]) -> Callable[[np.ndarray], np.ndarray] | None:
+    """For a model trained on ``training.features.with_error_features`` observations, that function."""
+    try:
+        from training.features import ERROR_FEATURE_DIM, with_error_features
+    except ImportError:
+        return None
+    return with_error_features if shape == (OBS_DIM + ERROR_FEATURE_DIM,) else None
 
 
 def _algorithm_from_zip(path: Path) -> str | None:

@@ -97,19 +97,30 @@ def _benchmark_section(episodes: int, seed: int, progress: bool) -> tuple[str, l
 def _tau_section(episodes: int, seed: int) -> tuple[str, list[dict[str, Any]]]:
     head = "| τ_EE (s) | growth | paper_reach | paper_long_third_link | paper_link_failure | random_reach success |"
     lines = [head, "|---|---|---|---|---|---|"]
-    records = []
+    records: list[dict[str, Any]] = []
+    all_reach: list[str] = []
     for tau in TAU_SWEEP:
         for growth in GROWTH_SWEEP:
             config = MDCConfig(tau_end_effector=tau, tau_growth=growth)
             cells = []
+            reached = True
             for scenario in PAPER_SCENARIOS[:3]:
                 result = run_episodes(MDCController(config), scenario, 1, 0)[0]
                 cells.append(_paper_cell(result))
+                reached = reached and result.success
+            if reached:
+                all_reach.append(f"τ_EE = {tau} s, ×{growth}")
             results = run_episodes(MDCController(config), "random_reach", episodes, seed)
             summary = aggregate(results)
             cells.append(f"{100 * summary['success_rate']:.0f} % of {episodes}")
             lines.append(f"| {tau} | {growth} | " + " | ".join(cells) + " |")
             records.append({"tau_end_effector": tau, "tau_growth": growth, "random_reach": summary})
+    lines.append("")
+    lines.append(
+        "Rows in which MDC reaches the goal in all three reaching experiments: "
+        + ("; ".join(all_reach) or "none")
+        + "."
+    )
     return "\n".join(lines), records
 
 
@@ -164,7 +175,8 @@ def reproduce_command(argv: Sequence[str] | None = None, log=print) -> dict[str,
         table, data["tau_sweep"] = _tau_section(args.sweep_episodes, args.seed)
         sections += [
             "## τ sweep (paper scenarios: time to goal; random_reach: success rate)\n",
-            "The paper gives no time constants; MDC's default is the best row of this sweep.\n",
+            "The paper gives no time constants (figs. 4 used equal ones, fig. 5 ×1.2 per link); "
+            f"MDC's default, τ_EE = {default.tau_end_effector} s ×{default.tau_growth}, was picked from this sweep.\n",
             table + "\n",
         ]
     sections.append(f"Wall time of this command: {time.perf_counter() - started:.0f} s.\n")
