@@ -33,204 +33,15 @@ seed and never marks truncation.
 from __future__ import annotations
 
 import multiprocessing as mp
-import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from multiprocessing.connection import Connection
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
-from pettingzoo import ParallelEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
+from training.arms import ArmGroup, EnvFactory, ObservationFn, serve, worker
+
 __all__ = ["ArmGroup", "ModuleVecEnv", "ObservationFn", "default_start_method"]
-
-#: ``(N, D) → (N, D')`` applied to every arm's observation matrix (e.g. :func:`training.features.with_error_features`).
-ObservationFn = Callable[[np.ndarray], np.ndarray]
-#: Builds one arm's ParallelEnv from keyword arguments (default :func:`mdc_env.parallel_env`).
-EnvFactory = Callable[..., ParallelEnv]
-
-
-def _default_factory(**kwargs: Any) -> ParallelEnv:
-    # Imported here so that workers started by spawn import mdc_env themselves.
-    from mdc_env import parallel_env
-
-    return parallel_env(**kwargs)
-
-
-class ArmGroup:
-    """Several arms stepped in one process; the engine behind :class:`ModuleVecEnv` and its workers.
-
-    Args:
-        env_kwargs: one keyword dict per arm, passed to ``env_factory``.
-        env_factory: builds a PettingZoo ParallelEnv from keyword arguments.
-        observation_fn: optional ``(N, D) → (N, D')`` map applied to each arm's observations.
-    """
-
-    def __init__(
-        self,
-        env_kwargs: Sequence[Mapping[str, Any]],
-        env_factory: EnvFactory | None = None,
-        observation_fn: ObservationFn | None = None,
-    ) -> None:
-        factory = env_factory or _default_factory
-        self.envs: list[ParallelEnv] = [factory(**dict(kw)) for kw in env_kwargs]
-        self.observation_fn = observation_fn
-        self.agents = [list(env.possible_agents) for env in self.envs]
-        self.sizes = [len(a) for a in self.agents]
-        self.offsets = np.concatenate([[0], np.cumsum(self.sizes)]).astype(int)
-        self.num_slots = int(self.offsets[-1])
-        self._returns = np.zeros(len(self.envs))
-        self._lengths = np.zeros(len(self.envs), dtype=int)
-        self._t_start = time.perf_counter()
-        self._obs: list[np.ndarray] = [np.empty(0)] * len(self.envs)
-
-    # -- spaces --------------------------------------------------------------------
-    def spaces(self) -> tuple[spaces.Box, spaces.Box]:
-        """The shared (observation, action) spaces, checked identical across all modules."""
-        first = self.envs[0]
-        agent = first.possible_agents[0]
-        obs_space, act_space = first.observation_space(agent), first.action_space(agent)
-        for env, agents in zip(self.envs, self.agents, strict=True):
-            for a in agents:
-                if env.observation_space(a) != obs_space or env.action_space(a) != act_space:
-                    raise ValueError(f"parameter sharing needs identical spaces; {a} of {env} differs")
-        if self.observation_fn is not None:
-            sample = self.observation_fn(np.zeros((1, *obs_space.shape), dtype=obs_space.dtype))
-            obs_space = spaces.Box(-np.inf, np.inf, sample.shape[1:], np.float32)
-        return obs_space, act_space
-
-    # -- stepping ------------------------------------------------------------------
-    def _matrix(self, k: int, observations: Mapping[str, np.ndarray]) -> np.ndarray:
-        obs = np.stack([observations[a] for a in self.agents[k]]).astype(np.float32, copy=False)
-        return obs if self.observation_fn is None else self.observation_fn(obs)
-
-    def _reset_arm(self, k: int, seed: int | None, options: Mapping[str, Any] | None) -> list[dict]:
-        observations, infos = self.envs[k].reset(seed=seed, options=dict(options) if options else None)
-        self._obs[k] = self._matrix(k, observations)
-        self._returns[k] = 0.0
-        self._lengths[k] = 0
-        return [infos[a] for a in self.agents[k]]
-
-    def reset(
-        self, seeds: Sequence[int | None], options: Sequence[Mapping[str, Any] | None]
-    ) -> tuple[np.ndarray, list[dict]]:
-        """Reset every arm with the seed and options of its first slot.
-
-        Args:
-            seeds: one per slot (only each arm's first slot is used).
-            options: one per slot (idem).
-        """
-        reset_infos: list[dict] = []
-        for k in range(len(self.envs)):
-            first = self.offsets[k]
-            reset_infos.extend(self._reset_arm(k, seeds[first], options[first]))
-        return np.concatenate(self._obs), reset_infos
-
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict], list[dict]]:
-        """Step every arm; autoreset finished ones.
-
-        Args:
-            actions: ``(num_slots, 2)`` joint-rate fractions, base module first within each arm.
-
-        Returns:
-            observations ``(num_slots, D)``, rewards ``(num_slots,)``, dones ``(num_slots,)``,
-            step infos and (for arms that were reset) reset infos, one dict per slot.
-        """
-        actions = np.asarray(actions)
-        if actions.shape[0] != self.num_slots:
-            raise ValueError(f"expected actions for {self.num_slots} slots, got shape {actions.shape}")
-        rewards = np.zeros(self.num_slots, dtype=np.float32)
-        dones = np.zeros(self.num_slots, dtype=bool)
-        infos: list[dict] = []
-        reset_infos: list[dict] = [{} for _ in range(self.num_slots)]
-        for k, env in enumerate(self.envs):
-            lo, hi = self.offsets[k], self.offsets[k + 1]
-            agents = self.agents[k]
-            observations, rew, term, trunc, arm_infos = env.step(dict(zip(agents, actions[lo:hi], strict=True)))
-            obs = self._matrix(k, observations)
-            team = float(rew[agents[0]])
-            rewards[lo:hi] = team
-            self._returns[k] += team
-            self._lengths[k] += 1
-            slot_infos = [arm_infos[a] for a in agents]
-            terminated, truncated = bool(term[agents[0]]), bool(trunc[agents[0]])
-            if terminated or truncated:
-                dones[lo:hi] = True
-                self._mark_episode_end(k, obs, slot_infos, truncated and not terminated)
-                reset_infos[lo:hi] = self._reset_arm(k, None, None)
-            else:
-                self._obs[k] = obs
-            infos.extend(slot_infos)
-        return np.concatenate(self._obs), rewards, dones, infos, reset_infos
-
-    def _mark_episode_end(self, k: int, terminal_obs: np.ndarray, slot_infos: list[dict], truncated: bool) -> None:
-        for i, info in enumerate(slot_infos):
-            info["terminal_observation"] = terminal_obs[i]
-            info["TimeLimit.truncated"] = truncated
-            if i > 0:
-                # Counted once per arm, on the reporting slot (see the module docstring).
-                info.pop("is_success", None)
-        slot_infos[0]["episode"] = {
-            "r": float(self._returns[k]),
-            "l": int(self._lengths[k]),
-            "t": round(time.perf_counter() - self._t_start, 6),
-        }
-
-    # -- attribute access, one value per arm ---------------------------------------------
-    def get_attr(self, name: str, arms: Iterable[int]) -> list[Any]:
-        return [getattr(self.envs[k], name) for k in arms]
-
-    def set_attr(self, name: str, value: Any, arms: Iterable[int]) -> None:
-        for k in arms:
-            setattr(self.envs[k], name, value)
-
-    def env_method(self, name: str, args: tuple, kwargs: dict, arms: Iterable[int]) -> list[Any]:
-        return [getattr(self.envs[k], name)(*args, **kwargs) for k in arms]
-
-    def render(self) -> list[np.ndarray | None]:
-        return [env.render() for env in self.envs]
-
-    def close(self) -> None:
-        for env in self.envs:
-            env.close()
-
-
-# -- subprocess workers ---------------------------------------------------------------------
-def _worker(remote: Connection, parent: Connection, group_args: tuple) -> None:
-    """Own an :class:`ArmGroup` and serve the parent's commands until ``close``."""
-    parent.close()
-    import torch
-
-    torch.set_num_threads(1)  # the parent owns the learning; a worker only steps physics
-    group = ArmGroup(*group_args)
-    try:
-        while True:
-            command, payload = remote.recv()
-            if command == "step":
-                remote.send(group.step(payload))
-            elif command == "reset":
-                remote.send(group.reset(*payload))
-            elif command == "spaces":
-                remote.send((group.spaces(), group.sizes))
-            elif command == "get_attr":
-                remote.send(group.get_attr(*payload))
-            elif command == "set_attr":
-                remote.send(group.set_attr(*payload))
-            elif command == "env_method":
-                remote.send(group.env_method(*payload))
-            elif command == "render":
-                remote.send(group.render())
-            elif command == "close":
-                group.close()
-                remote.send(None)
-                break
-            else:
-                raise ValueError(f"unknown command {command!r}")
-    except (KeyboardInterrupt, EOFError):
-        group.close()
-    finally:
-        remote.close()
 
 
 class _LocalGroup:
@@ -241,15 +52,7 @@ class _LocalGroup:
         self._reply: Any = None
 
     def send(self, command: str, payload: Any = None) -> None:
-        if command == "spaces":
-            self._reply = (self.group.spaces(), self.group.sizes)
-        elif command == "close":
-            self._reply = self.group.close()
-        elif command == "render":
-            self._reply = self.group.render()
-        else:
-            method = getattr(self.group, command)
-            self._reply = method(payload) if command == "step" else method(*payload)
+        self._reply = serve(self.group, command, payload)
 
     def recv(self) -> Any:
         reply, self._reply = self._reply, None
@@ -261,15 +64,24 @@ class _RemoteGroup:
 
     def __init__(self, group_args: tuple, context: mp.context.BaseContext) -> None:
         self.remote, worker_end = context.Pipe()
-        self.process = context.Process(target=_worker, args=(worker_end, self.remote, group_args), daemon=True)
+        self.process = context.Process(target=worker, args=(worker_end, self.remote, group_args), daemon=True)
         self.process.start()
         worker_end.close()
 
     def send(self, command: str, payload: Any = None) -> None:
-        self.remote.send((command, payload))
+        try:
+            self.remote.send((command, payload))
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the worker has exited; recv() reports why
 
     def recv(self) -> Any:
-        return self.remote.recv()
+        try:
+            ok, result = self.remote.recv()
+        except (EOFError, ConnectionResetError) as exc:
+            raise RuntimeError(f"ModuleVecEnv worker (pid {self.process.pid}) exited unexpectedly") from exc
+        if not ok:
+            raise RuntimeError(f"ModuleVecEnv worker (pid {self.process.pid}) failed:\n{result}")
+        return result
 
 
 def default_start_method() -> str:
@@ -366,7 +178,10 @@ class ModuleVecEnv(VecEnv):
         return np.concatenate([obs for obs, _ in results])
 
     def step_async(self, actions: np.ndarray) -> None:
-        actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
+        actions = np.asarray(actions, dtype=np.float32)
+        if actions.shape[0] != self.num_envs:
+            raise ValueError(f"expected actions for {self.num_envs} slots, got shape {actions.shape}")
+        actions = actions.reshape(self.num_envs, -1)
         for g, lo, hi in self._each_group():
             g.send("step", actions[lo:hi])
 
@@ -384,13 +199,19 @@ class ModuleVecEnv(VecEnv):
     def close(self) -> None:
         if self._closed:
             return
+        self._closed = True
         for g in self._groups:
             g.send("close")
         for g in self._groups:
-            g.recv()
+            try:
+                g.recv()
+            except RuntimeError:
+                pass  # a dead worker has nothing left to close
             if isinstance(g, _RemoteGroup):
                 g.process.join(timeout=10)
-        self._closed = True
+                if g.process.is_alive():
+                    g.process.terminate()
+                g.remote.close()
 
     def _each_group(self):
         for j, g in enumerate(self._groups):
@@ -413,7 +234,8 @@ class ModuleVecEnv(VecEnv):
             self._groups[j].send(command, payload(local))
         by_arm: dict[int, Any] = {}
         for j, _, global_arms in plan:
-            by_arm.update(zip(global_arms, self._groups[j].recv(), strict=True))
+            values = self._groups[j].recv()
+            by_arm.update(zip(global_arms, values if values is not None else [None] * len(global_arms), strict=True))
         return [by_arm.get(int(self._slot_arm[i])) for i in self._get_indices(indices)]
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:

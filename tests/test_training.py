@@ -1,0 +1,242 @@
+"""The mdc-train CLI end to end, its hyperparameter handling, resume, and the learned-vs-MDC evaluation."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import sys
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from stable_baselines3 import PPO, SAC, HerReplayBuffer
+from stable_baselines3.common.save_util import load_from_zip_file
+
+import mdc_env
+from training import train as train_mod
+from training.evaluation import EpisodeResult, run_module_episodes, summarize
+from training.features import ErrorFeaturesExtractor, error_features, with_error_features
+
+# A few thousand module-samples on 2 short-episode arms: seconds, not minutes.
+TINY = [
+    "--arms",
+    "2",
+    "--eval-episodes",
+    "2",
+    "--eval-freq",
+    "768",
+    "--env-kwargs",
+    "max_cycles=16",
+    "--params",
+    "n_steps=32",
+    "batch_size=96",
+    "n_epochs=2",
+    "save_freq=768",
+    "policy_kwargs.net_arch=[16]",
+    "--no-progress",
+]
+
+
+def _run(tmp_path, *extra: str) -> None:
+    assert train_mod.main(["--log-folder", str(tmp_path), *extra]) == 0
+
+
+def test_cli_trains_saves_evaluates_and_the_model_loads_back(tmp_path):
+    _run(tmp_path, "--algo", "ppo", "--scenario", "random_reach", "--timesteps", "1500", "--seed", "3", *TINY)
+    run = tmp_path / "ppo" / "random_reach_1"
+    for name in ("config.yml", "command.txt", "progress.csv", "final_model.zip", "best_model.zip", "summary.json"):
+        assert (run / name).is_file(), name
+    assert list((run / "tb").glob("events.out.tfevents.*"))
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["model_1536_steps.zip", "model_768_steps.zip"]
+    config = yaml.safe_load((run / "config.yml").read_text())
+    assert (config["algo"], config["scenario"], config["seed"], config["timesteps"]) == ("ppo", "random_reach", 3, 1500)
+    assert config["hyperparams"]["n_steps"] == 32 and config["hyperparams"]["env_kwargs"] == {"max_cycles": 16}
+    assert (run / "command.txt").read_text().startswith("mdc-train --log-folder")
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["num_timesteps"] == 1536  # whole rollouts of 32 steps x 12 slots
+    assert summary["final_eval"]["episodes"] == 2
+
+    model = PPO.load(run / "final_model.zip", device="cpu")
+    assert isinstance(model.policy.features_extractor, ErrorFeaturesExtractor)
+    env = mdc_env.parallel_env(scenario="random_reach", max_cycles=16)
+    results = run_module_episodes(env, lambda obs: model.predict(obs, deterministic=True)[0], seeds=[1_000_000])
+    env.close()
+    assert results[0].steps >= 1
+
+
+def test_eval_csv_puts_mdc_next_to_the_learned_policy_on_the_same_seeds(tmp_path):
+    _run(tmp_path, "--timesteps", "800", *TINY)
+    with open(tmp_path / "ppo" / "random_reach_1" / "eval.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["timesteps"]) for r in rows] == [768.0, 1152.0]
+    assert {"success_rate", "mdc_success_rate", "median_time_to_goal", "mdc_median_time_to_goal"} <= set(rows[0])
+    # MDC is deterministic on fixed seeds: the same numbers at every evaluation.
+    assert rows[0]["mdc_mean_final_distance"] == rows[1]["mdc_mean_final_distance"]
+    from baselines.mdc import MDCController
+
+    env = mdc_env.parallel_env(scenario="random_reach", max_cycles=16)
+    direct = summarize(run_module_episodes(env, MDCController().act, [1_000_000, 1_000_001], dict_actor=True))
+    env.close()
+    assert float(rows[0]["mdc_mean_final_distance"]) == pytest.approx(direct.mean_final_distance)
+
+
+def test_training_runs_without_the_baselines_package(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "baselines.mdc", None)  # import fails as if absent
+    _run(tmp_path, "--timesteps", "400", *TINY)
+    assert "MDC comparison disabled" in capsys.readouterr().err
+    header = (tmp_path / "ppo" / "random_reach_1" / "eval.csv").read_text().splitlines()[0]
+    assert "success_rate" in header and "mdc_" not in header
+
+
+def test_resume_continues_from_the_latest_checkpoint(tmp_path):
+    _run(tmp_path, "--timesteps", "800", *TINY)
+    run = tmp_path / "ppo" / "random_reach_1"
+    # Simulate an interrupted run: only a checkpoint survives.
+    (run / "final_model.zip").unlink()
+    (run / "summary.json").unlink()
+    assert train_mod.latest_checkpoint(run).name == "model_768_steps.zip"
+    assert train_mod.main(["--resume", str(run), "--timesteps", "1900", "--no-progress"]) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["num_timesteps"] == 1920
+    assert len((run / "command.txt").read_text().splitlines()) == 2
+    assert (run / "progress_2.csv").is_file()
+    assert yaml.safe_load((run / "config.yml").read_text())["timesteps"] == 1900
+    assert PPO.load(run / "final_model.zip", device="cpu").num_timesteps == 1920
+
+
+def test_runs_are_numbered_per_algo_and_scenario(tmp_path):
+    dirs = [train_mod.new_run_dir(tmp_path, "ppo", "shared", "random_reach") for _ in range(2)]
+    other = train_mod.new_run_dir(tmp_path, "sac", "goal", "paper_reach")
+    assert [d.name for d in dirs] == ["random_reach_1", "random_reach_2"]
+    assert other == tmp_path / "sac_goal" / "paper_reach_1"
+    shutil.rmtree(dirs[0])
+    assert train_mod.new_run_dir(tmp_path, "ppo", "shared", "random_reach").name == "random_reach_3"
+
+
+@pytest.mark.slow
+def test_centralized_ppo_and_sac_her_on_the_gymnasium_ids(tmp_path):
+    common = ["--eval-episodes", "1", "--env-kwargs", "max_cycles=12", "--no-progress"]
+    _run(
+        tmp_path,
+        "--algo",
+        "ppo",
+        "--env",
+        "centralized",
+        "--timesteps",
+        "128",
+        *common,
+        "--params",
+        "n_envs=2",
+        "n_steps=64",
+        "batch_size=64",
+    )
+    _run(
+        tmp_path,
+        "--algo",
+        "sac",
+        "--env",
+        "mdc_env/ModularArmGoal-v0",
+        "--timesteps",
+        "120",
+        *common,
+        "--params",
+        "learning_starts=60",
+        "buffer_size=500",
+        "batch_size=16",
+        "policy_kwargs.net_arch=[16]",
+    )
+    _run(
+        tmp_path,
+        "--algo",
+        "sac",
+        "--timesteps",
+        "240",
+        "--arms",
+        "1",
+        *common,
+        "--params",
+        "learning_starts=60",
+        "buffer_size=500",
+        "batch_size=16",
+        "gradient_steps=1",
+    )
+    assert SAC.load(tmp_path / "sac" / "random_reach_1" / "final_model.zip", device="cpu").num_timesteps == 240
+    assert PPO.load(tmp_path / "ppo_centralized" / "random_reach_1" / "final_model.zip").num_timesteps == 128
+    data, _, _ = load_from_zip_file(tmp_path / "sac_goal" / "random_reach_1" / "final_model.zip", device="cpu")
+    assert data["replay_buffer_class"] is HerReplayBuffer and data["num_timesteps"] == 120
+
+
+def test_ppo_refuses_the_goal_env():
+    with pytest.raises(SystemExit, match="off-policy HER"):
+        train_mod.main(["--algo", "ppo", "--env", "goal", "--no-progress"])
+
+
+def test_hyperparameters_merge_default_scenario_and_overrides(tmp_path):
+    path = tmp_path / "h.yml"
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "default": {"n_steps": 64, "policy_kwargs": {"net_arch": [8], "activation_fn": "tanh"}, "gamma": 0.9},
+                "paper_reach": {"n_steps": 128, "policy_kwargs": {"log_std_init": -1.0}},
+            }
+        )
+    )
+    overrides = train_mod.parse_assignments(["gamma=0.5", "policy_kwargs.net_arch=[4, 4]", "learning_rate=lin_1e-3"])
+    params = train_mod.load_hyperparams(path, "paper_reach", overrides)
+    assert params["n_steps"] == 128 and params["gamma"] == 0.5
+    assert params["policy_kwargs"] == {"net_arch": [4, 4], "activation_fn": "tanh", "log_std_init": -1.0}
+    kwargs = train_mod.algo_kwargs({**params, "features": "error", "n_arms": 3})
+    assert "n_arms" not in kwargs and "features" not in kwargs
+    assert kwargs["policy_kwargs"]["activation_fn"] is torch.nn.Tanh
+    assert kwargs["policy_kwargs"]["features_extractor_class"] is ErrorFeaturesExtractor
+    assert kwargs["learning_rate"](0.5) == pytest.approx(5e-4)
+    assert train_mod.load_hyperparams(path, "random_reach")["n_steps"] == 64
+    with pytest.raises(ValueError, match="activation_fn"):
+        train_mod.algo_kwargs({"policy_kwargs": {"activation_fn": "sigmoid"}})
+
+
+def test_shipped_hyperparameter_files_build_models():
+    for algo, env in (("ppo", "shared"), ("sac", "shared"), ("ppo", "centralized"), ("sac", "centralized")):
+        params = train_mod.load_hyperparams(train_mod.hyperparams_path(algo, env), "random_reach")
+        assert set(train_mod.algo_kwargs(params)) <= set(train_mod.ALGOS[algo].__init__.__code__.co_varnames)
+    assert train_mod.hyperparams_path("sac", "goal").is_file()
+
+
+def test_error_features_are_unit_direction_and_log_distance():
+    obs = np.zeros((2, 18), np.float32)
+    obs[0, 0:3] = [0.1, 0.0, 0.0]  # end effector
+    obs[0, 3:6] = [0.1, 0.3, 0.4]  # goal 0.5 m away along (0, 0.6, 0.8)
+    obs[1, 0:6] = 0.2  # at the goal
+    feats = error_features(obs)
+    np.testing.assert_allclose(feats[0], [0.0, 0.6, 0.8, np.log(0.5 + 1e-3)], rtol=1e-6)
+    np.testing.assert_allclose(feats[1], [0.0, 0.0, 0.0, np.log(1e-3)], rtol=1e-6)
+    assert with_error_features(obs).shape == (2, 22)
+
+
+def test_torch_extractor_matches_the_numpy_features():
+    env = mdc_env.parallel_env(scenario="random_reach")
+    observations, _ = env.reset(seed=4)
+    space = env.observation_space("module_0")
+    env.close()
+    obs = np.stack(list(observations.values()))
+    extractor = ErrorFeaturesExtractor(space)
+    assert extractor.features_dim == 22
+    out = extractor(torch.as_tensor(obs)).numpy()
+    np.testing.assert_allclose(out, with_error_features(obs), rtol=1e-5, atol=1e-6)
+
+
+def test_summary_counts_time_to_goal_over_successes_only():
+    results = [
+        EpisodeResult(0, True, 1.0, 0.005, 0, 10, 1.0),
+        EpisodeResult(1, True, 3.0, 0.008, 2, 30, 1.0),
+        EpisodeResult(2, False, float("nan"), 0.2, 0, 200, -1.0),
+    ]
+    s = summarize(results)
+    assert (s.episodes, s.success_rate, s.median_time_to_goal, s.mean_collisions) == (
+        3,
+        pytest.approx(2 / 3),
+        2.0,
+        2 / 3,
+    )
