@@ -520,10 +520,23 @@ class ModularArmEnv(ParallelEnv):
             self.agents = []
 
     def __getstate__(self) -> dict:
+        # The physics world is not picklable: a copy (pickle, deepcopy) carries the episode, the time,
+        # the health and the joint state, and rebuilds a world of its own on unpickling, so it continues
+        # the same episode. Its random stream is fresh: copies made by vectorizers never replay the
+        # original's future episodes unless reset() is given a seed.
         state = self.__dict__.copy()
-        # The physics world is not picklable; a copy starts fresh and needs reset().
-        state.update(_readings=None, _episode=None, agents=[], _cycle=0)
+        built = self._readings is not None and not self._closed
+        state.update(_readings=None, _np_random=None, _np_random_seed=None)
+        state["_joint_state"] = self._sim.joint_state() if built else None
         return state
+
+    def __setstate__(self, state: dict) -> None:
+        joint_state = state.pop("_joint_state", None)
+        self.__dict__.update(state)
+        if joint_state is not None and self._episode is not None:
+            self._sim.build(self._arm, self._episode.obstacles)
+            self._sim.set_joint_state(*joint_state)
+            self._readings = self._read()
 
 
 def parallel_env(**kwargs: Any) -> ModularArmEnv:
