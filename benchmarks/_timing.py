@@ -1,0 +1,44 @@
+"""Shared timing helper: cases measured interleaved, so machine load hits every case alike."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable, Mapping
+
+
+def interleaved(cases: Mapping[str, Callable[[], float]], rounds: int = 7) -> dict[str, float]:
+    """Every case's figure, the median over ``rounds`` interleaved rounds.
+
+    Each case is a callable that does one block of work, times what it wants timed
+    (setup such as a reset can stay outside) and returns seconds per unit of work.
+    Round ``r`` runs every case once, in turn, so a load change during the run affects
+    all cases alike and their ratios stay meaningful. One untimed warm-up round first.
+    """
+    samples: dict[str, list[float]] = {name: [] for name in cases}
+    for case in cases.values():
+        case()
+    for _ in range(rounds):
+        for name, case in cases.items():
+            samples[name].append(case())
+    return {name: statistics.median(values) for name, values in samples.items()}
+
+
+def per_unit(work: Callable[[], int]) -> float:
+    """Seconds per unit of ``work()``, which returns the number of units it did."""
+    start = time.perf_counter()
+    units = work()
+    return (time.perf_counter() - start) / units
+
+
+def linear_fit(xs: list[float], ys: list[float]) -> tuple[float, float, float]:
+    """Least-squares ``y = slope · x + intercept``; returns ``(slope, intercept, r²)``."""
+    n = len(xs)
+    mx, my = sum(xs) / n, sum(ys) / n
+    sxx = sum((x - mx) ** 2 for x in xs)
+    sxy = sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True))
+    slope = sxy / sxx
+    intercept = my - slope * mx
+    ss_res = sum((y - slope * x - intercept) ** 2 for x, y in zip(xs, ys, strict=True))
+    ss_tot = sum((y - my) ** 2 for y in ys)
+    return slope, intercept, 1.0 - ss_res / ss_tot if ss_tot > 0 else 1.0

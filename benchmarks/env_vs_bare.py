@@ -1,0 +1,124 @@
+"""Our parallel env's step against a bare PyBullet loop of the same arm (goal: ≤ 1.10×).
+
+The bare loop is what a minimal hand-written env would do per control step, written
+out here with raw pybullet calls on the same world (built by the same backend, so the
+arm, obstacles, solver and time step are identical): one motor command for all
+joints, ``k`` physics substeps, joint and link state reads, one closest-points query
+per obstacle (the proximity sensors) and one contact query. It replays exactly the
+joint velocities the env commanded, so both do the same physics. The env in addition
+parses the action dict, applies the actuator limits, computes kinematics, proximity,
+observations, reward and infos.
+
+Run: ``python benchmarks/env_vs_bare.py`` (≈ 30 s). Prints µs per step of both, the
+ratio and the env's Python overhead, for several substep counts.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pybullet
+
+import mdc_env
+from benchmarks._timing import interleaved, per_unit
+
+SCENARIO = "paper_two_bars"
+
+
+def _actions(steps: int) -> list[dict[str, np.ndarray]]:
+    """A smooth deterministic command sequence (sinusoids per joint), the same for every case."""
+    t = np.arange(steps)[:, None, None] * 0.1
+    phase = np.arange(12).reshape(1, 6, 2)
+    rates = 0.6 * np.sin(0.8 * t + phase)
+    return [{f"module_{i}": rates[s, i] for i in range(6)} for s in range(steps)]
+
+
+def _env(physics_dt: float):
+    return mdc_env.parallel_env(scenario=SCENARIO, physics_dt=physics_dt, max_cycles=10**9, terminate_on_success=False)
+
+
+def _commanded_velocities(physics_dt: float, actions) -> list[list[float]]:
+    """The joint velocities the env's actuator model commands for ``actions`` (what the bare loop replays)."""
+    env = _env(physics_dt)
+    env.reset(seed=0)
+    out = []
+    for act in actions:
+        env.step(act)
+        out.append(env._sim.joint_state()[1].reshape(-1).tolist())
+    env.close()
+    return out
+
+
+def env_case(physics_dt: float, actions):
+    env = _env(physics_dt)
+
+    def run() -> float:
+        env.reset(seed=0)
+        step = env.step
+
+        def work() -> int:
+            for act in actions:
+                step(act)
+            return len(actions)
+
+        return per_unit(work)
+
+    return run
+
+
+def bare_case(physics_dt: float, actions):
+    env = _env(physics_dt)  # only to build the identical world; stepped by hand below
+    env.reset(seed=0)
+    sim = env._sim
+    p = sim._client
+    arm_id, joints, torques = sim._arm_id, sim._joints, sim._torques
+    links = list(range(2 * env.arm.num_modules))
+    obstacles = sim._obstacle_ids
+    sensor_range = float(env.arm.modules[0].sensor_range)
+    substeps = sim.substeps
+    velocities = _commanded_velocities(physics_dt, actions)
+    start = env.episode.joint_angles
+
+    def run() -> float:
+        sim.set_joint_state(start, np.zeros_like(start))
+
+        def work() -> int:
+            for v in velocities:
+                p.setJointMotorControlArray(
+                    arm_id, joints, pybullet.VELOCITY_CONTROL, targetVelocities=v, forces=torques
+                )
+                for _ in range(substeps):
+                    p.stepSimulation()
+                p.getJointStates(arm_id, joints)
+                p.getLinkStates(arm_id, links)
+                for body in obstacles:
+                    p.getClosestPoints(arm_id, body, sensor_range)
+                p.getContactPoints(bodyA=arm_id)
+            return len(velocities)
+
+        return per_unit(work)
+
+    return run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=100, help="control steps per timed block")
+    parser.add_argument("--rounds", type=int, default=7, help="interleaved timing rounds (median kept)")
+    args = parser.parse_args()
+    actions = _actions(args.steps)
+    print(f"{SCENARIO}, 6 modules, 2 obstacles, control_dt 0.1 s; µs per control step, median of {args.rounds}")
+    print("| physics_dt (s) | substeps | bare PyBullet loop | our env | ratio | env Python overhead |")
+    print("|---|---|---|---|---|---|")
+    for physics_dt in (0.01, 0.05, 0.1):
+        figures = interleaved(
+            {"bare": bare_case(physics_dt, actions), "env": env_case(physics_dt, actions)}, rounds=args.rounds
+        )
+        bare, ours = figures["bare"] * 1e6, figures["env"] * 1e6
+        substeps = round(0.1 / physics_dt)
+        print(f"| {physics_dt:g} | {substeps} | {bare:.0f} | {ours:.0f} | {ours / bare:.2f}× | {ours - bare:.0f} µs |")
+
+
+if __name__ == "__main__":
+    main()

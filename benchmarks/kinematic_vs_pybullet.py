@@ -1,0 +1,86 @@
+"""Module-steps per second: the batched kinematic env at batch 256 against the PyBullet env (goal: ≥ 100×).
+
+Both run the same scenario under seeded uniform random actions (the worst case for
+the kinematic backend: random pushing makes arms hit obstacles, and every blocked arm
+costs a bisection). The PyBullet figure is one ``ModularArmEnv`` in one process at its
+default settings; the kinematic one is :class:`mdc_env.vector.BatchedArmEnv` with
+``B`` arms in one process, autoreset included. ``kinematic ×1`` is
+``ModularArmEnv(backend="kinematic")``, one arm, for reference.
+
+Run: ``python -m benchmarks.kinematic_vs_pybullet`` (≈ 30 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+import mdc_env
+from benchmarks._timing import interleaved, per_unit
+from mdc_env.vector import BatchedArmEnv
+
+
+def single_case(scenario: str, backend: str, steps: int):
+    env = mdc_env.parallel_env(scenario=scenario, backend=backend, max_cycles=10**9, terminate_on_success=False)
+    n = env.arm.num_modules
+    rng = np.random.default_rng(0)
+    actions = [{a: rng.uniform(-1, 1, 2) for a in env.possible_agents} for _ in range(steps)]
+    env.reset(seed=0)
+
+    def run() -> float:
+        env.reset(seed=0)
+
+        def work() -> int:
+            for act in actions:
+                env.step(act)
+            return steps * n
+
+        return per_unit(work)
+
+    return run
+
+
+def batch_case(scenario: str, batch: int, steps: int):
+    env = BatchedArmEnv(batch, scenario, seed=0)
+    env.reset()
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps, batch, env.num_modules, 2))
+
+    def run() -> float:
+        def work() -> int:
+            for act in actions:
+                env.step(act)
+            return steps * batch * env.num_modules
+
+        return per_unit(work)
+
+    return run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args()
+    print(f"module-steps per second, median of {args.rounds} interleaved rounds; random actions")
+    print(f"| scenario | PyBullet env | kinematic ×1 | kinematic batch {args.batch} | batch ÷ PyBullet |")
+    print("|---|---|---|---|---|")
+    for scenario in ("random_reach", "paper_two_bars", "random_obstacles"):
+        figures = interleaved(
+            {
+                "pybullet": single_case(scenario, "pybullet", 60),
+                "kinematic": single_case(scenario, "kinematic", 60),
+                "batch": batch_case(scenario, args.batch, 10),
+            },
+            rounds=args.rounds,
+        )
+        rate = {name: 1.0 / seconds for name, seconds in figures.items()}
+        print(
+            f"| {scenario} | {rate['pybullet']:,.0f} | {rate['kinematic']:,.0f} | {rate['batch']:,.0f} "
+            f"| {rate['batch'] / rate['pybullet']:.0f}× |"
+        )
+
+
+if __name__ == "__main__":
+    main()
