@@ -220,3 +220,11 @@ def test_bad_arguments_are_refused():
 def test_an_error_in_a_worker_is_raised_in_the_parent():
     with pytest.raises(RuntimeError, match="scenario must be one of"):
         ModuleVecEnv({"scenario": "no_such_scenario"}, num_arms=1, num_workers=1)
+
+
+def test_env_kwargs_reach_the_env_so_other_backends_work(make_vec):
+    venv = make_vec({**REACH, "backend": "kinematic"}, num_arms=2, num_workers=1)
+    assert venv.get_attr("backend_name") == ["kinematic"] * 12
+    a = _rollout(venv, 1, _actions(7, 12))
+    b = _rollout(make_vec({**REACH, "backend": "kinematic"}, num_arms=2), 1, _actions(7, 12))
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))

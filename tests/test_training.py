@@ -240,3 +240,11 @@ def test_summary_counts_time_to_goal_over_successes_only():
         2.0,
         2 / 3,
     )
+
+
+def test_batched_kinematic_vec_env_trains_through_the_cli(tmp_path):
+    pytest.importorskip("mdc_env.vector")
+    _run(tmp_path, "--vec", "batched", "--timesteps", "1000", *TINY)
+    run = tmp_path / "ppo" / "random_reach_1"
+    assert yaml.safe_load((run / "config.yml").read_text())["hyperparams"]["vec"] == "batched"
+    assert json.loads((run / "summary.json").read_text())["num_timesteps"] == 1152
