@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import platform
 import statistics
 import time
 from collections.abc import Callable, Mapping
@@ -42,3 +44,11 @@ def linear_fit(xs: list[float], ys: list[float]) -> tuple[float, float, float]:
     ss_res = sum((y - slope * x - intercept) ** 2 for x, y in zip(xs, ys, strict=True))
     ss_tot = sum((y - my) ** 2 for y in ys)
     return slope, intercept, 1.0 - ss_res / ss_tot if ss_tot > 0 else 1.0
+
+
+def print_machine() -> None:
+    """One line about the machine and its load, printed above every benchmark's table."""
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(
+        f"# {platform.python_implementation()} {platform.python_version()}, {os.cpu_count()} CPUs, load average {load}"
+    )

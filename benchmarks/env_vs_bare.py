@@ -21,7 +21,7 @@ import numpy as np
 import pybullet
 
 import mdc_env
-from benchmarks._timing import interleaved, per_unit
+from benchmarks._timing import interleaved, per_unit, print_machine
 
 SCENARIO = "paper_two_bars"
 
@@ -107,6 +107,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100, help="control steps per timed block")
     parser.add_argument("--rounds", type=int, default=7, help="interleaved timing rounds (median kept)")
     args = parser.parse_args()
+    print_machine()
     actions = _actions(args.steps)
     print(f"{SCENARIO}, 6 modules, 2 obstacles, control_dt 0.1 s; µs per control step, median of {args.rounds}")
     print("| physics_dt (s) | substeps | bare PyBullet loop | our env | ratio | env Python overhead |")

@@ -17,7 +17,7 @@ import argparse
 import numpy as np
 
 import mdc_env
-from benchmarks._timing import interleaved, per_unit
+from benchmarks._timing import interleaved, per_unit, print_machine
 from mdc_env.vector import BatchedArmEnv
 
 
@@ -63,6 +63,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
+    print_machine()
     print(f"module-steps per second, median of {args.rounds} interleaved rounds; random actions")
     print(f"| scenario | PyBullet env | kinematic ×1 | kinematic batch {args.batch} | batch ÷ PyBullet |")
     print("|---|---|---|---|---|")

@@ -17,7 +17,7 @@ import sys
 import numpy as np
 
 import mdc_env
-from benchmarks._timing import interleaved, per_unit
+from benchmarks._timing import interleaved, per_unit, print_machine
 
 
 def _recorded_observations(steps: int, controller) -> list[dict[str, np.ndarray]]:
@@ -36,6 +36,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
+    print_machine()
     try:
         from baselines.mdc import MDCController
     except ImportError:

@@ -21,7 +21,7 @@ import sys
 import numpy as np
 
 import mdc_env
-from benchmarks._timing import interleaved, per_unit
+from benchmarks._timing import interleaved, per_unit, print_machine
 
 
 def ours_case(scenario: str, steps: int):
@@ -71,6 +71,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
+    print_machine()
     try:
         import panda_gym  # noqa: F401
     except ImportError:

@@ -8,29 +8,33 @@ step, solver iterations) the script runs, on the same action sequences:
   integrates the actuator-limited commanded velocity exactly, so ``tracking error =
   max |q_pybullet − q_kinematic|`` over every joint and step (rad) and the end
   effector's largest deviation (mm);
-* **contact**: the straight arm swung by its base joint into a bar at full speed for
-  3 s; ``penetration`` is the deepest the arm surface went into the bar (mm, from the
-  env's ``min_clearance``), ``contact steps`` how many steps reported a collision;
+* **contact**: the straight arm swung by one joint into an obstacle and kept pushing
+  for 3 s (:data:`CONTACT_CASES`: the base joint into a bar at full and 30 % speed, a
+  middle joint into a sphere); ``penetration`` is the deepest the arm surface went
+  into an obstacle (mm, from the env's ``min_clearance``), ``contact steps`` how many
+  of the 90 steps reported a collision;
 * **cost**: wall time per env step (µs) on ``paper_two_bars`` under MDC, measured
-  interleaved with the default setting so the ratio is load-independent.
+  all settings interleaved, so the ratios to 0.01 s / 50 iterations are load-independent.
 
-Run: ``python benchmarks/physics_settings.py`` (about a minute on 2 cores).
+Run: ``python -m benchmarks.physics_settings`` (about a minute on 2 cores).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
 import mdc_env
-from mdc_env.obstacles import Bar
+from benchmarks._timing import interleaved, per_unit, print_machine
+from mdc_env.obstacles import Bar, Sphere
 from mdc_env.sim.pybullet import PyBulletSim
 
 CONTROL_DT = 0.1
+#: The setting the cost ratios are relative to: (solver, physics_dt, solver_iterations).
+DEFAULT = ("dantzig", 0.01, 50)
 
 
 class _SequentialImpulseSim(PyBulletSim):
@@ -94,34 +98,48 @@ def _joint_path(scenario: str, actions, **env_kwargs) -> tuple[np.ndarray, np.nd
     return np.array(angles), np.array(ee)
 
 
+#: Contact cases: (obstacle, module, joint column, command fraction). The straight arm (along +z)
+#: is swung by one joint into the obstacle and kept pushing for 3 s.
+CONTACT_CASES = (
+    (Bar(start=(0.16, -0.2, 0.25), end=(0.16, 0.2, 0.25), radius=0.02), 0, 1, 1.0),
+    (Bar(start=(0.16, -0.2, 0.25), end=(0.16, 0.2, 0.25), radius=0.02), 0, 1, 0.3),
+    (Sphere(center=(0.0, -0.12, 0.45), radius=0.04), 2, 0, 1.0),
+)
+
+
 def _contact_case(**env_kwargs) -> tuple[float, int]:
-    """Swing the straight arm (along +z) about its base θy joint into a bar; deepest penetration (mm), contact steps."""
-    bar = Bar(start=(0.16, -0.2, 0.25), end=(0.16, 0.2, 0.25), radius=0.02)
-    env = _make_env(scenario="paper_reach", obstacles=[bar], max_cycles=30, terminate_on_success=False, **env_kwargs)
-    env.reset(seed=0, options={"joint_angles": np.zeros((6, 2))})
-    push = {a: np.zeros(2) for a in env.possible_agents}
-    push["module_0"] = np.array([0.0, 1.0])
+    """Deepest penetration of the arm surface into an obstacle (mm) and contact steps, over :data:`CONTACT_CASES`."""
     deepest, touching = math.inf, 0
-    while env.agents:
-        _, _, _, _, info = env.step(push)
-        deepest = min(deepest, info["module_0"]["min_clearance"])
-        touching += info["module_0"]["collisions"] > 0
-    env.close()
+    for obstacle, module, column, fraction in CONTACT_CASES:
+        env = _make_env(
+            scenario="paper_reach", obstacles=[obstacle], max_cycles=30, terminate_on_success=False, **env_kwargs
+        )
+        env.reset(seed=0, options={"joint_angles": np.zeros((6, 2))})
+        push = {a: np.zeros(2) for a in env.possible_agents}
+        push[f"module_{module}"][column] = fraction
+        while env.agents:
+            _, _, _, _, info = env.step(push)
+            deepest = min(deepest, info["module_0"]["min_clearance"])
+            touching += info["module_0"]["collisions"] > 0
+        env.close()
     return max(0.0, -deepest) * 1000.0, touching
 
 
-def _step_cost(actions, repeats: int, **env_kwargs) -> float:
-    """Seconds per env step, replaying ``actions`` on ``paper_two_bars``."""
+def _cost_case(actions, **env_kwargs):
+    """A timing case (see :func:`benchmarks._timing.interleaved`): seconds per env step replaying ``actions``."""
     env = _make_env(scenario="paper_two_bars", max_cycles=len(actions), terminate_on_success=False, **env_kwargs)
-    best = math.inf
-    for _ in range(repeats):
+
+    def run() -> float:
         env.reset(seed=0)
-        start = time.perf_counter()
-        for act in actions:
-            env.step(act)
-        best = min(best, (time.perf_counter() - start) / len(actions))
-    env.close()
-    return best
+
+        def work() -> int:
+            for act in actions:
+                env.step(act)
+            return len(actions)
+
+        return per_unit(work)
+
+    return run
 
 
 @dataclass
@@ -137,16 +155,15 @@ class Row:
     ratio: float
 
 
-def measure(settings, steps: int, repeats: int) -> list[Row]:
+def measure(settings, steps: int, rounds: int) -> list[Row]:
     cases = {
         "paper_reach": _mdc_actions("paper_reach", steps),
         "paper_two_bars": _mdc_actions("paper_two_bars", steps),
         "random_reach": _random_actions(steps),
     }
     references = {name: _joint_path(name, acts, backend="kinematic") for name, acts in cases.items()}
-    cost_actions = cases["paper_two_bars"]
     kinematic_penetration, kinematic_contacts = _contact_case(backend="kinematic")
-    rows = []
+    rows, timing = [], {}
     for solver, physics_dt, iterations in settings:
         kwargs = dict(physics_dt=physics_dt, solver_iterations=iterations, solver=solver)
         tracking, ee = 0.0, 0.0
@@ -156,12 +173,14 @@ def measure(settings, steps: int, repeats: int) -> list[Row]:
             tracking = max(tracking, float(np.abs(angles - ref_angles).max()))
             ee = max(ee, float(np.linalg.norm(path - ref_path, axis=1).max()) * 1000.0)
         penetration, touching = _contact_case(**kwargs)
-        # Interleave with the default setting so load changes hit both equally.
-        cost = _step_cost(cost_actions, repeats, **kwargs)
-        default = _step_cost(cost_actions, repeats)
-        rows.append(
-            Row(solver, physics_dt, iterations, tracking, ee, penetration, touching, cost * 1e6, cost / default)
-        )
+        rows.append(Row(solver, physics_dt, iterations, tracking, ee, penetration, touching, math.nan, math.nan))
+        timing[len(rows) - 1] = _cost_case(cases["paper_two_bars"], **kwargs)
+    # All settings timed in interleaved rounds, so their ratios are load-independent.
+    seconds = interleaved(timing, rounds=rounds)
+    default = next(i for i, (solver, dt, it) in enumerate(settings) if (solver, dt, it) == DEFAULT)
+    for i, row in enumerate(rows):
+        row.cost_us = seconds[i] * 1e6
+        row.ratio = seconds[i] / seconds[default]
     rows.append(
         Row("kinematic", CONTROL_DT, 0, 0.0, 0.0, kinematic_penetration, kinematic_contacts, math.nan, math.nan)
     )
@@ -171,23 +190,25 @@ def measure(settings, steps: int, repeats: int) -> list[Row]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=60, help="control steps per tracking case")
-    parser.add_argument("--repeats", type=int, default=3, help="timing repeats (best kept)")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds (median kept)")
     args = parser.parse_args()
+    print_machine()
     settings = [
         ("si", 0.01, 50),
         ("dantzig", 0.005, 50),
         ("dantzig", 0.01, 50),
+        ("dantzig", 0.01, 20),
         ("dantzig", 0.01, 10),
         ("dantzig", 0.01, 1),
         ("dantzig", 0.02, 50),
+        ("dantzig", 0.02, 20),
         ("dantzig", 0.05, 50),
         ("dantzig", 0.1, 50),
-        ("dantzig", 0.1, 10),
     ]
-    rows = measure(settings, args.steps, args.repeats)
+    rows = measure(settings, args.steps, args.rounds)
     print(
         "| solver | physics_dt (s) | substeps | iterations | tracking error (rad) | EE deviation (mm) "
-        "| contact: penetration (mm) | contact steps / 30 | µs per env step | × default |"
+        "| contact: deepest penetration (mm) | contact steps / 90 | µs per env step | × 0.01 s / 50 |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:

@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 import mdc_env
-from benchmarks._timing import interleaved, linear_fit, per_unit
+from benchmarks._timing import interleaved, linear_fit, per_unit, print_machine
 from mdc_env.obstacles import Sphere
 
 
@@ -77,6 +77,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=40)
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
+    print_machine()
     print(f"backend {args.backend}; median of {args.rounds} interleaved rounds of {args.steps} steps")
     modules = [2, 4, 8, 16, 32]
     _sweep(

@@ -11,8 +11,9 @@ its axis and every obstacle a capsule (:mod:`mdc_env.obstacles`).
 
 * **Non-penetration.** If the whole step would make any link of an arm penetrate an
   obstacle, that arm moves by the largest fraction ``α ∈ [0, 1)`` of its step that
-  keeps every link outside (bisection to ``2⁻⁸`` of the step, then the largest
-  verified fraction), and its joint velocities are reported as ``α · v``. The arm so
+  keeps every link outside (found by regula falsi on the arm's smallest gap until the
+  arm touches, i.e. is within half the contact margin; only verified-free fractions
+  are used), and its joint velocities are reported as ``α · v``. The arm so
   stops at the surface instead of passing through, as PyBullet's rigid contacts stop
   it (``tests/test_kinematic.py``: both touch at the same step, within 2 mm). Motion
   away from an obstacle is never blocked, because it does not penetrate. What differs
@@ -41,8 +42,8 @@ __all__ = ["CONTACT_MARGIN", "KinematicBatch", "KinematicSim"]
 
 #: Gap (m) between a link surface and an obstacle surface at or under which they touch.
 CONTACT_MARGIN = 1e-3
-#: Bisection steps when a step would penetrate: the arm stops within 2⁻⁸ of its step of the surface.
-_BISECTIONS = 8
+#: Most geometry evaluations spent finding where a penetrating step first touches.
+_MAX_ITERATIONS = 10
 
 
 class KinematicBatch:
@@ -99,29 +100,62 @@ class KinematicBatch:
         proposed = self.angles + v * self.control_dt
         pose = geometry(proposed, self.constants, self.obstacles)
         if self.obstacles.count:
-            blocked = np.flatnonzero((self.surface_gaps(pose) < 0.0).any(axis=(1, 2)))
+            smallest = self.surface_gaps(pose).min(axis=(1, 2))
+            blocked = np.flatnonzero(smallest < 0.0)
             if blocked.size:
-                fraction = self._largest_free_fraction(blocked, v[blocked] * self.control_dt)
+                delta = v[blocked] * self.control_dt
+                fraction, free_pose = self._largest_free_fraction(blocked, delta, smallest[blocked])
                 v = v.copy()
                 v[blocked] *= fraction[:, None, None]
-                proposed[blocked] = self.angles[blocked] + v[blocked] * self.control_dt
-                pose.put(blocked, geometry(proposed[blocked], self.constants, self.obstacles.take(blocked)))
+                # The same expression as the verified pose, so the stored angles are the checked ones.
+                proposed[blocked] = self.angles[blocked] + fraction[:, None, None] * delta
+                pose.put(blocked, free_pose)
         self.angles, self.velocities, self.pose = proposed, v, pose
 
-    def _largest_free_fraction(self, rows: np.ndarray, delta: np.ndarray) -> np.ndarray:
-        """Largest verified fraction of ``delta`` (rad) the arms ``rows`` can move without penetrating."""
+    def _largest_free_fraction(
+        self, rows: np.ndarray, delta: np.ndarray, high_gap: np.ndarray
+    ) -> tuple[np.ndarray, Geometry]:
+        """Largest verified fraction of ``delta`` (rad) the arms ``rows`` can move without penetrating.
+
+        Regula falsi (Illinois variant) on the arm's smallest surface gap ``g(α)`` along
+        the step, bracketed by a free fraction (``g ≥ 0``, initially 0: the current pose)
+        and a penetrating one (``g < 0``, initially 1 with gap ``high_gap``). An arm is
+        done once its free end touches (``g ≤ CONTACT_MARGIN / 2``, so the contact is
+        reported as PyBullet would) or after :data:`_MAX_ITERATIONS`. Returns the free
+        fractions and the geometry there (so it is not computed again).
+        """
         obstacles = self.obstacles.take(rows)
         start = self.angles[rows]
         radii = self.constants.radii[:, None]
-        low = np.zeros(rows.size)  # known free: the current pose is outside every obstacle
-        high = np.ones(rows.size)  # known to penetrate
-        for _ in range(_BISECTIONS):
-            mid = 0.5 * (low + high)
-            pose = geometry(start + mid[:, None, None] * delta, self.constants, obstacles)
-            free = ~(pose.axis_distance - radii < 0.0).any(axis=(1, 2))
-            low = np.where(free, mid, low)
-            high = np.where(free, high, mid)
-        return low
+        low, high = np.zeros(rows.size), np.ones(rows.size)
+        low_pose = self.pose.take(rows)
+        low_gap = self.surface_gaps(low_pose).min(axis=(1, 2))
+        high_gap = high_gap.copy()
+        side = np.zeros(rows.size)  # +1 / −1: which end moved last (Illinois halving)
+        for _ in range(_MAX_ITERATIONS):
+            active = np.flatnonzero((low_gap > 0.5 * CONTACT_MARGIN) & (high - low > 2.0**-12))
+            if not active.size:
+                break
+            lo, hi, g_lo, g_hi = low[active], high[active], low_gap[active], high_gap[active]
+            # Secant point, kept inside the inner 98 % of the bracket so the bracket always shrinks.
+            alpha = lo + (hi - lo) * np.minimum(np.maximum(g_lo / (g_lo - g_hi), 0.01), 0.99)
+            pose = geometry(
+                start[active] + alpha[:, None, None] * delta[active], self.constants, obstacles.take(active)
+            )
+            gap = (pose.axis_distance - radii).min(axis=(1, 2))
+            free = gap >= 0.0
+            last = side[active]
+            # Illinois: when the same end is kept twice, halve the other end's gap so the secant moves off it.
+            g_hi = np.where(free & (last > 0), 0.5 * g_hi, g_hi)
+            g_lo = np.where(~free & (last < 0), 0.5 * g_lo, g_lo)
+            low[active] = np.where(free, alpha, lo)
+            low_gap[active] = np.where(free, gap, g_lo)
+            high[active] = np.where(free, hi, alpha)
+            high_gap[active] = np.where(free, g_hi, gap)
+            side[active] = np.where(free, 1.0, -1.0)
+            if free.any():
+                low_pose.put(active[free], pose.take(np.flatnonzero(free)))
+        return low, low_pose
 
     def contacts(self) -> np.ndarray:
         """``(B, N)`` number of obstacles each link touches (surface gap ≤ :data:`CONTACT_MARGIN`)."""
