@@ -87,7 +87,7 @@ def required_torque(modules: tuple[ModuleSpec, ...], control_dt: float = 0.1, ph
     Gravity on the downstream chain stretched horizontally, plus its inertia about the
     joint (point masses at the link centres plus slender-rod terms) times the angular
     acceleration of a velocity step of ``max_acceleration · control_dt`` taken within
-    one physics step, summed over every joint of the arm: downstream steps load the
+    one physics step, summed over every module of the arm: downstream steps load the
     joint directly, upstream steps shake the chain it carries. Deliberately conservative.
     """
     lengths = np.array([m.length for m in modules])

@@ -1,0 +1,133 @@
+"""Physics sanity: pressing into a bar, start poses inside obstacles, motors too weak for the arm."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mdc_env import SIMULATION_MODULE, Bar, Sphere
+from mdc_env.env import OBS
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import soak  # noqa: E402
+
+#: Deepest link-into-bar penetration (m) accepted while pressing at full command; measured 0.011 mm for one
+#: module and 2.9 mm for six modules (docs/reliability.md).
+PRESS_PENETRATION_BOUND = 0.005
+#: Measured joint speed while a six-module arm is pressed into a bar can reach 3.36 × max_velocity
+#: (contact back-drives the joints, docs/reliability.md); this bound catches a blow-up.
+BACK_DRIVE_BOUND = 4.0
+
+VMAX = SIMULATION_MODULE.max_velocity
+
+
+def _press(make_env, num_modules: int, all_joints: bool, steps: int = 100):
+    """A vertical arm swept about y (towards +x) into a bar crossing its first link at z = 80 mm."""
+    bar = Bar(start=(0.06, -0.3, 0.08), end=(0.06, 0.3, 0.08), radius=0.01)
+    env = make_env(
+        scenario="paper_reach",
+        num_modules=num_modules,
+        obstacles=[bar],
+        goal=[0.5, 0.0, 0.05],
+        terminate_on_success=False,
+        max_cycles=steps,
+    )
+    env.reset(seed=0, options={"joint_angles": np.zeros((num_modules, 2))})
+    agents = env.possible_agents if all_joints else ["module_0"]
+    clearances, speeds, base_angles, contacts = [], [], [], 0
+    for _ in range(steps):
+        obs, rewards, _, _, infos = env.step({a: np.array([0.0, 1.0]) for a in agents})
+        assert all(np.all(np.isfinite(o)) for o in obs.values()) and math.isfinite(rewards["module_0"])
+        v = np.array([obs[a][OBS["joint_velocities"]] for a in env.possible_agents])
+        speeds.append(np.abs(v).max())
+        clearances.append(infos["module_0"]["min_clearance"])
+        base_angles.append(obs["module_0"][OBS["joint_angles"]][1])
+        contacts += infos["module_0"]["collisions"] > 0
+    return np.array(clearances), np.array(speeds), np.array(base_angles), contacts
+
+
+# Module 0's link touches the bar's surface when tilted by about 0.39 rad; crossing it needs well over 1 rad.
+CONTACT_TILT = 0.39
+
+
+def test_one_module_pressed_into_a_bar_at_full_command_stops_without_tunnelling_or_overspeed(make_env):
+    clearances, speeds, base_angles, contacts = _press(make_env, 1, all_joints=True)
+    assert contacts >= 90  # it keeps pressing for the whole episode
+    assert -clearances.min() <= PRESS_PENETRATION_BOUND
+    assert base_angles.max() <= CONTACT_TILT + 0.01  # stopped at the bar, not through it
+    assert speeds.max() <= VMAX + 1e-6
+
+
+@pytest.mark.parametrize("all_joints", [False, True], ids=["base_joint_only", "every_joint"])
+def test_six_modules_pressed_into_a_bar_stay_bounded_and_on_their_side(make_env, all_joints):
+    clearances, speeds, base_angles, contacts = _press(make_env, 6, all_joints=all_joints)
+    assert contacts >= 90
+    assert -clearances.min() <= PRESS_PENETRATION_BOUND  # no tunnelling: a few mm at most
+    assert base_angles.max() <= CONTACT_TILT + 0.01
+    assert speeds.max() <= BACK_DRIVE_BOUND * VMAX  # back-driven by the contact, never blown up
+
+
+def test_start_pose_inside_an_obstacle_is_rejected_at_reset(make_env):
+    env = make_env(scenario="paper_reach", num_modules=2, obstacles=[Sphere(center=(0.0, 0.0, 0.15), radius=0.03)])
+    with pytest.raises(ValueError, match=r"start pose rejected: module 1's link penetrates obstacle 0"):
+        env.reset(seed=0, options={"joint_angles": np.zeros((2, 2))})
+    # The same obstacle given at reset is rejected the same way; a clear pose is accepted.
+    free = make_env(scenario="paper_reach", num_modules=2, obstacles=[])
+    with pytest.raises(ValueError, match="start pose rejected"):
+        free.reset(
+            seed=0,
+            options={"joint_angles": np.zeros((2, 2)), "obstacles": [Bar((0.0, -1, 0.05), (0.0, 1, 0.05), 0.01)]},
+        )
+    free.reset(seed=0, options={"joint_angles": np.zeros((2, 2)), "obstacles": [Bar((0.2, -1, 0.05), (0.2, 1, 0.05))]})
+
+
+def test_start_pose_just_touching_an_obstacle_surface_is_rejected_only_when_it_penetrates(make_env):
+    radius = SIMULATION_MODULE.radius
+    for gap, rejected in ((-1e-4, True), (1e-4, False)):
+        sphere = Sphere(center=(radius + 0.02 + gap, 0.0, 0.05), radius=0.02)
+        env = make_env(scenario="paper_reach", num_modules=1, obstacles=[sphere])
+        if rejected:
+            with pytest.raises(ValueError, match="penetrates obstacle 0 by 0.1 mm"):
+                env.reset(seed=0, options={"joint_angles": np.zeros((1, 2))})
+        else:
+            env.reset(seed=0, options={"joint_angles": np.zeros((1, 2))})
+
+
+def _limit_excess(make_env, modules, steps: int = 60) -> tuple[float, float]:
+    env = make_env(scenario="random_reach", modules=modules, max_cycles=steps, terminate_on_success=False)
+    env.reset(seed=3)
+    vmax = env.arm.column("max_velocity")[:, None]
+    limit = env.arm.column("joint_limit")[:, None]
+    worst_q = worst_v = -np.inf
+    for k in range(steps):
+        obs, *_ = env.step({a: np.array([1.0, -1.0]) * (-1) ** k for a in env.possible_agents})
+        q = np.array([obs[a][OBS["joint_angles"]] for a in env.possible_agents])
+        v = np.array([obs[a][OBS["joint_velocities"]] for a in env.possible_agents])
+        worst_q = max(worst_q, float(np.max(np.abs(q) - limit)))
+        worst_v = max(worst_v, float(np.max(np.abs(v) - vmax)))
+    return worst_q, worst_v
+
+
+def test_long_heavy_arm_needs_the_documented_torque_to_keep_its_limits(make_env):
+    heavy = (SIMULATION_MODULE.with_changes(length=0.4, mass=1.05),) * 16
+    # The default 200 N·m cannot switch a 6.4 m, 17 kg arm's velocity within one physics step: it overshoots.
+    q_excess, v_excess = _limit_excess(make_env, heavy)
+    assert v_excess > 0.05
+    need = soak.required_torque(heavy)
+    strong = tuple(m.with_changes(max_torque=float(soak.TORQUE_MARGIN * t)) for m, t in zip(heavy, need, strict=True))
+    q_excess, v_excess = _limit_excess(make_env, strong)
+    assert q_excess <= soak.ANGLE_TOLERANCE and v_excess <= soak.VELOCITY_TOLERANCE
+
+
+def test_required_torque_grows_with_length_mass_and_module_count():
+    base = soak.required_torque((SIMULATION_MODULE,) * 6)
+    assert np.all(np.diff(base) < 0)  # the base joint carries the most
+    assert soak.required_torque((SIMULATION_MODULE.with_changes(length=0.2),) * 6)[0] > base[0]
+    assert soak.required_torque((SIMULATION_MODULE.with_changes(mass=1.0),) * 6)[0] > base[0]
+    assert soak.required_torque((SIMULATION_MODULE,) * 7)[0] > base[0]
+    assert base[0] < SIMULATION_MODULE.max_torque  # the paper's arm needs no more than the default
