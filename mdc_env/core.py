@@ -137,6 +137,7 @@ class BatchObstacles:
     directions: np.ndarray  # (B, M, 3) ends − starts
     squared_lengths: np.ndarray  # (B, 1, M)
     start_dot_direction: np.ndarray  # (B, 1, M)
+    start_squared: np.ndarray  # (B, 1, M) |start|²
 
     @property
     def count(self) -> int:
@@ -158,6 +159,7 @@ class BatchObstacles:
             directions=directions,
             squared_lengths=np.einsum("bmk,bmk->bm", directions, directions)[:, None, :],
             start_dot_direction=np.einsum("bmk,bmk->bm", starts, directions)[:, None, :],
+            start_squared=np.einsum("bmk,bmk->bm", starts, starts)[:, None, :],
         )
 
     @classmethod
@@ -178,7 +180,16 @@ class BatchObstacles:
         return cls.from_arrays(starts, ends, radii, valid)
 
 
-_OBSTACLE_FIELDS = ("starts", "ends", "radii", "valid", "directions", "squared_lengths", "start_dot_direction")
+_OBSTACLE_FIELDS = (
+    "starts",
+    "ends",
+    "radii",
+    "valid",
+    "directions",
+    "squared_lengths",
+    "start_dot_direction",
+    "start_squared",
+)
 
 
 @dataclass
@@ -236,13 +247,16 @@ def frames(angles: np.ndarray, constants: ArmConstants) -> tuple[np.ndarray, np.
 
 def _link_axis_to_obstacles(
     rotations: np.ndarray, origins: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closest points between every link axis and every obstacle core segment.
 
-    Returns ``(s, t)``, ``(B, N, M)`` parameters along the link axis and the obstacle
-    segment (Ericson, *Real-Time Collision Detection*, 5.1.9, with the dot products as
-    matrix products and the link's squared length a constant). Zero-length obstacle
-    segments (spheres) give ``t = 0``.
+    Returns ``(s, t, axis_distance)``, each ``(B, N, M)``: the closest points'
+    parameters along the link axis and along the obstacle segment (Ericson, *Real-Time
+    Collision Detection*, 5.1.9) and the link axis to obstacle surface distance (m,
+    negative inside, ``inf`` for padding). Every dot product is a matrix product, and
+    the distance is expanded in those products, so no ``(B, N, M, 3)`` array is formed;
+    the expansion's rounding error is below 1e-8 m even at zero distance. Zero-length
+    obstacle segments (spheres) give ``t = 0``.
     """
     lengths = constants.lengths[:, None]  # (N, 1)
     d1 = rotations[..., :, 2] * lengths  # (B, N, 3) link axis vectors
@@ -250,9 +264,11 @@ def _link_axis_to_obstacles(
     d2t = obstacles.directions.transpose(0, 2, 1)  # (B, 3, M)
     e = obstacles.squared_lengths  # (B, 1, M)
     b = d1 @ d2t  # (B, N, M)
-    # c = d1·(p1 − p2), f = d2·(p1 − p2), without forming (B, N, M, 3) differences.
+    p1p2 = origins @ obstacles.starts.transpose(0, 2, 1)  # (B, N, M)
+    # c = d1·(p1 − p2), f = d2·(p1 − p2), |p1 − p2|², without forming the differences.
     c = np.einsum("bnk,bnk->bn", d1, origins)[..., None] - d1 @ obstacles.starts.transpose(0, 2, 1)
     f = origins @ d2t - obstacles.start_dot_direction
+    rr = np.einsum("bnk,bnk->bn", origins, origins)[..., None] - 2.0 * p1p2 + obstacles.start_squared
     denom = a * e - b * b
     general = denom > 1e-9 * a * e  # not parallel and not a sphere
     s = np.where(general, (b * f - c * e) / np.where(general, denom, 1.0), -c / a)
@@ -261,7 +277,11 @@ def _link_axis_to_obstacles(
     t = np.minimum(np.maximum(t, 0.0), 1.0)
     # Best s for the clamped t: equal to the unclamped optimum when t was inside [0, 1].
     s = np.minimum(np.maximum((b * t - c) / a, 0.0), 1.0)
-    return s, t
+    # |p1 + s d1 − p2 − t d2|² expanded in the dot products above.
+    squared = rr + a * s * s + e * t * t + 2.0 * (c * s - f * t - b * s * t)
+    centre = np.sqrt(np.maximum(squared, 0.0))
+    axis_distance = np.where(obstacles.valid[:, None, :], centre - obstacles.radii[:, None, :], np.inf)
+    return s, t, axis_distance
 
 
 def link_gaps(
@@ -274,13 +294,10 @@ def link_gaps(
     (closest points on the link axis and on the obstacle's core segment, world m).
     The link surface gap is ``axis_distance − radius``.
     """
-    s, t = _link_axis_to_obstacles(rotations, origins, constants, obstacles)
+    s, t, axis_distance = _link_axis_to_obstacles(rotations, origins, constants, obstacles)
     d1 = rotations[..., :, 2] * constants.lengths[:, None]
     axis_point = origins[:, :, None, :] + d1[:, :, None, :] * s[..., None]
     core_point = obstacles.starts[:, None, :, :] + obstacles.directions[:, None, :, :] * t[..., None]
-    delta = axis_point - core_point
-    centre = np.sqrt(np.einsum("bnmk,bnmk->bnm", delta, delta))
-    axis_distance = np.where(obstacles.valid[:, None, :], centre - obstacles.radii[:, None, :], np.inf)
     return axis_distance, axis_point, core_point
 
 
@@ -292,8 +309,8 @@ class Geometry:
     origins: np.ndarray  # (B, N, 3) world m
     end_effector: np.ndarray  # (B, 3) world m
     axis_distance: np.ndarray  # (B, N, M) link axis to obstacle surface, m (inf for padding)
-    axis_point: np.ndarray  # (B, N, M, 3) world m
-    core_point: np.ndarray  # (B, N, M, 3) world m
+    axis_parameter: np.ndarray  # (B, N, M) closest point on the link axis: origin + s · (tip − origin)
+    core_parameter: np.ndarray  # (B, N, M) closest point on the obstacle core: start + t · (end − start)
 
     def take(self, rows: np.ndarray) -> Geometry:
         """The geometry of some arms of the batch."""
@@ -310,10 +327,9 @@ def geometry(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstac
     rotations, origins, ee = frames(angles, constants)
     if obstacles.count == 0:
         b, n = angles.shape[0], angles.shape[1]
-        empty = np.zeros((b, n, 0))
-        return Geometry(rotations, origins, ee, empty, np.zeros((b, n, 0, 3)), np.zeros((b, n, 0, 3)))
-    axis_distance, axis_point, core_point = link_gaps(rotations, origins, constants, obstacles)
-    return Geometry(rotations, origins, ee, axis_distance, axis_point, core_point)
+        return Geometry(rotations, origins, ee, np.zeros((b, n, 0)), np.zeros((b, n, 0)), np.zeros((b, n, 0)))
+    s, t, axis_distance = _link_axis_to_obstacles(rotations, origins, constants, obstacles)
+    return Geometry(rotations, origins, ee, axis_distance, s, t)
 
 
 # -- health -------------------------------------------------------------------------------------------
@@ -368,9 +384,16 @@ def read(
         nearest_distance = pose.axis_distance.reshape(-1)[flat].reshape(b, n)
         proximity = nearest_distance <= sensor_range
         # Surface point: from the obstacle's core towards the link axis, by the obstacle's radius.
-        core = pose.core_point.reshape(-1, 3)[flat]
-        towards = pose.axis_point.reshape(-1, 3)[flat] - core
-        radius = np.broadcast_to(obstacles.radii[:, None, :], (b, n, m)).reshape(-1)[flat]
+        obstacle = (flat // (n * m)) * m + flat % m  # index into the (B·M) obstacle rows
+        axis_point = origins.reshape(-1, 3) + (
+            rotations[..., :, 2] * constants.lengths[:, None] * pose.axis_parameter.reshape(-1)[flat].reshape(b, n, 1)
+        ).reshape(-1, 3)
+        core = (
+            obstacles.starts.reshape(-1, 3)[obstacle]
+            + obstacles.directions.reshape(-1, 3)[obstacle] * pose.core_parameter.reshape(-1)[flat][:, None]
+        )
+        towards = axis_point - core
+        radius = obstacles.radii.reshape(-1)[obstacle]
         norm = np.sqrt(np.einsum("ik,ik->i", towards, towards))
         surface = (core + towards * (radius / np.maximum(norm, 1e-12))[:, None]).reshape(b, n, 3)
         local = np.einsum("bnji,bnj->bni", rotations, surface - origins)
