@@ -214,8 +214,9 @@ def frames(angles: np.ndarray, constants: ArmConstants) -> tuple[np.ndarray, np.
     """World frames of ``B`` arms: rotations ``(B, N, 3, 3)``, origins ``(B, N, 3)``, end effectors ``(B, 3)``.
 
     Same convention and result as :func:`mdc_env.kinematics.forward_kinematics`
-    (``F_i = F_{i−1} · Trans(0, 0, l_{i−1}) · Ry(θy_i) · Rx(θx_i)``), written with
-    one ``cos``/``sin`` call for all joints and preallocated outputs.
+    (``F_i = F_{i−1} · Trans(0, 0, l_{i−1}) · Ry(θy_i) · Rx(θx_i)``), written for few
+    numpy calls: one ``cos``/``sin`` for all joints, a doubling prefix product for the
+    rotations and a cumulative sum for the origins.
     """
     b, n = angles.shape[0], angles.shape[1]
     c = np.cos(angles)
@@ -232,16 +233,20 @@ def frames(angles: np.ndarray, constants: ArmConstants) -> tuple[np.ndarray, np.
     local[..., 2, 0] = -sb
     local[..., 2, 1] = cb * sa
     local[..., 2, 2] = cb * ca
-    rotations = np.empty((b, n, 3, 3))
+    # Inclusive prefix product R_i = R_base · L_0 ⋯ L_i by doubling (Hillis–Steele): ⌈log₂ N⌉ batched
+    # matrix products instead of N sequential ones; each pass composes blocks already in order.
+    np.matmul(constants.base_rotation, local[:, 0], out=local[:, 0])
+    rotations = local
+    shift = 1
+    while shift < n:
+        rotations[:, shift:] = rotations[:, :-shift] @ rotations[:, shift:]
+        shift *= 2
+    # Trans(0, 0, l_{i-1}) in the parent's frame: origins are the base plus the running sum of z axes × lengths.
+    steps = np.cumsum(rotations[..., :, 2] * constants.lengths[:, None], axis=1)  # (B, N, 3)
     origins = np.empty((b, n, 3))
-    np.matmul(constants.base_rotation, local[:, 0], out=rotations[:, 0])
     origins[:, 0] = constants.base_position
-    lengths = constants.lengths
-    for i in range(1, n):
-        np.matmul(rotations[:, i - 1], local[:, i], out=rotations[:, i])
-        # Trans(0, 0, l_{i-1}) in the parent's frame: the parent's z axis times its length.
-        np.add(origins[:, i - 1], rotations[:, i - 1, :, 2] * lengths[i - 1], out=origins[:, i])
-    end_effector = origins[:, n - 1] + rotations[:, n - 1, :, 2] * lengths[n - 1]
+    np.add(constants.base_position, steps[:, :-1], out=origins[:, 1:])
+    end_effector = constants.base_position + steps[:, -1]
     return rotations, origins, end_effector
 
 
