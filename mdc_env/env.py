@@ -206,8 +206,21 @@ class ModularArmEnv(ParallelEnv):
             self.scenario = make_scenario(scenario, **overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        if not isinstance(control_dt, numbers.Real) or not 0 < control_dt < math.inf:
-            raise ValueError(f"control_dt must be a positive time in seconds, got {control_dt!r}")
+        for name, value in (("control_dt", control_dt), ("physics_dt", physics_dt)):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0 < value < math.inf:
+                raise ValueError(f"{name} must be a positive time in seconds, got {value!r}")
+        if isinstance(solver_iterations, bool) or not isinstance(solver_iterations, numbers.Integral):
+            raise TypeError(f"solver_iterations must be an integer, got {solver_iterations!r}")
+        if solver_iterations < 1:
+            raise ValueError(f"solver_iterations must be at least 1, got {solver_iterations!r}")
+        if not isinstance(terminate_on_success, (bool, np.bool_)):
+            raise TypeError(f"terminate_on_success must be a bool, got {terminate_on_success!r}")
+        if (
+            not isinstance(render_size, (tuple, list))
+            or len(render_size) != 2
+            or not all(isinstance(s, numbers.Integral) and not isinstance(s, bool) and s >= 1 for s in render_size)
+        ):
+            raise ValueError(f"render_size must be (width, height) in whole pixels >= 1, got {render_size!r}")
         self.render_mode = render_mode
         self.render_size = (int(render_size[0]), int(render_size[1]))
         self.terminate_on_success = bool(terminate_on_success)

@@ -427,7 +427,11 @@ def make_scenario(
             raise ValueError(f"max_cycles must be a positive integer, got {max_cycles!r}")
         changes["max_cycles"] = int(max_cycles)
     if success_tolerance is not None:
-        if not isinstance(success_tolerance, numbers.Real) or not 0 < success_tolerance < math.inf:
+        if (
+            isinstance(success_tolerance, bool)
+            or not isinstance(success_tolerance, numbers.Real)
+            or not 0 < success_tolerance < math.inf
+        ):
             raise ValueError(f"success_tolerance must be a positive distance in metres, got {success_tolerance!r}")
         changes["success_tolerance"] = float(success_tolerance)
     return replace(scenario, **changes)
