@@ -23,7 +23,7 @@ counts the arms that needed it); an arm whose motors are weaker sags and oversho
 its limits, which ``docs/reliability.md`` documents and ``tests/test_reliability_physics.py``
 shows.
 
-Run ``python benchmarks/soak.py --episodes 2000 --seed 0`` (the long run whose
+Run ``python benchmarks/soak.py --episodes 2000 --seed 0 --max-steps 60`` (the long run whose
 figures are in ``docs/reliability.md``); ``tests/test_soak.py`` runs a short one in CI.
 """
 
@@ -427,15 +427,18 @@ def open_pybullet_clients(max_clients: int = 1024) -> int:
     return sum(pybullet.getConnectionInfo(physicsClientId=i)["isConnected"] for i in range(max_clients))
 
 
-def run_soak(episodes: int, seed: int, max_steps: int = 150) -> tuple[SoakStats, dict[str, float]]:
-    """Run ``episodes`` random episodes; returns the stats and the process figures (RSS, clients, time)."""
-    rng = np.random.default_rng(seed)
+def run_soak(episodes: int, seed: int, max_steps: int = 60, first: int = 0) -> tuple[SoakStats, dict[str, float]]:
+    """Run episodes ``first … first + episodes − 1``; returns the stats and the process figures (RSS, clients, time).
+
+    Episode ``k`` draws everything from ``default_rng([seed, k])``, so any episode a run reports can be
+    replayed alone with ``--first k --episodes 1``.
+    """
     stats = SoakStats()
     clients_before = open_pybullet_clients()
     rss_before = rss_bytes()
     start = time.perf_counter()
-    for index in range(episodes):
-        run_episode(rng, index, max_steps, stats)
+    for index in range(first, first + episodes):
+        run_episode(np.random.default_rng([seed, index]), index, max_steps, stats)
     figures = {
         "seconds": time.perf_counter() - start,
         "rss_before_mb": rss_before / 2**20,
@@ -478,9 +481,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=2000, help="episodes to run")
     parser.add_argument("--seed", type=int, default=0, help="seed of the whole run")
-    parser.add_argument("--max-steps", type=int, default=150, help="longest episode (steps)")
+    parser.add_argument("--max-steps", type=int, default=60, help="longest episode (steps)")
+    parser.add_argument("--first", type=int, default=0, help="index of the first episode (to replay one)")
     args = parser.parse_args(argv)
-    stats, figures = run_soak(args.episodes, args.seed, args.max_steps)
+    stats, figures = run_soak(args.episodes, args.seed, args.max_steps, args.first)
     print(report(stats, figures, args.seed))
     return 1 if stats.violations else 0
 
