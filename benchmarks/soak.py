@@ -199,6 +199,8 @@ class SoakStats:
     braking_steps: int = 0  # failure brakes that exceeded max_acceleration (documented exception)
     max_penetration: float = 0.0  # m, link surface into obstacle surface
     max_velocity_ratio: float = 0.0  # max |v| / max_velocity in free motion
+    max_angle_excess: float = 0.0  # rad beyond ±joint_limit in free motion (float32 rounding included)
+    max_acceleration_excess: float = 0.0  # rad/s² beyond max_acceleration in free motion, brakes excluded
     contact_angle_excess: float = 0.0  # rad beyond ±joint_limit after a contact
     contact_velocity_ratio: float = 0.0  # max |v| / max_velocity after a contact
     contact_acceleration_ratio: float = 0.0  # max |Δv / dt| / max_acceleration after a contact
@@ -346,6 +348,7 @@ def check_limits(
 ) -> None:
     """Joint range, speed and acceleration limits in free motion; a failed module must stand still."""
     stats.max_velocity_ratio = max(stats.max_velocity_ratio, float(np.max(np.abs(v) / limits.max_velocity)))
+    stats.max_angle_excess = max(stats.max_angle_excess, _excess(q, limits.joint_limit))
     if np.any(np.abs(q) > limits.joint_limit + ANGLE_TOLERANCE):
         i, j = np.argwhere(np.abs(q) > limits.joint_limit + ANGLE_TOLERANCE)[0]
         stats.violation(where, f"joint angle [{i},{j}] = {q[i, j]:.6f} beyond ±{limits.joint_limit[i, 0]:.6f}")
@@ -364,6 +367,9 @@ def check_limits(
             stats.violation(where, f"failed module moves: v = {v[failed].tolist()}")
         stats.braking_steps += int(np.any(excess[failed]))
         excess[failed] = False
+    free = acceleration - limits.max_acceleration
+    free[failed] = -np.inf
+    stats.max_acceleration_excess = max(stats.max_acceleration_excess, float(free.max()))
     if np.any(excess):
         i, j = np.argwhere(excess)[0]
         stats.violation(
@@ -457,6 +463,10 @@ def report(stats: SoakStats, figures: dict[str, float], seed: int) -> str:
         f"violations           {len(stats.violations)}",
         f"arms given more torque than the default (see required_torque): {stats.torque_raised_arms}",
         f"free-motion worst |velocity| / max_velocity {stats.max_velocity_ratio:.6f}",
+        f"free-motion worst angle beyond the range limit {stats.max_angle_excess:.2e} rad "
+        f"(tolerance {ANGLE_TOLERANCE:.0e})",
+        f"free-motion worst acceleration beyond the limit {stats.max_acceleration_excess:.2e} rad/s^2 "
+        f"(tolerance {ACCELERATION_TOLERANCE:.0e})",
         f"failure brakes above max_acceleration (documented exception): {stats.braking_steps}",
         f"steps touching an obstacle {stats.contact_steps}; steps at or after a contact {stats.touched_steps}",
         f"worst penetration    {stats.max_penetration * 1000:.3f} mm (bound {PENETRATION_BOUND * 1000:.1f} mm)",
