@@ -86,13 +86,15 @@ def required_torque(modules: tuple[ModuleSpec, ...], control_dt: float = 0.1, ph
 
     Gravity on the downstream chain stretched horizontally, plus its inertia about the
     joint (point masses at the link centres plus slender-rod terms) times the angular
-    acceleration of a velocity step of ``max_acceleration · control_dt`` taken within
-    one physics step, summed over every module of the arm: downstream steps load the
+    acceleration of the largest velocity change a joint makes within one physics step —
+    ``max_acceleration · control_dt`` when a command changes, up to ``max_velocity`` when
+    a failure brakes it — summed over every module of the arm: downstream steps load the
     joint directly, upstream steps shake the chain it carries. Deliberately conservative.
     """
     lengths = np.array([m.length for m in modules])
     masses = np.array([m.mass for m in modules])
-    steps = np.array([m.max_acceleration for m in modules]) * control_dt / physics_dt  # rad/s² within a substep
+    change = np.array([max(m.max_acceleration * control_dt, m.max_velocity) for m in modules])  # rad/s
+    steps = change / physics_dt  # rad/s² within one physics step
     n = len(modules)
     need = np.empty(n)
     for i in range(n):
