@@ -337,6 +337,35 @@ def geometry(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstac
     return Geometry(rotations, origins, ee, axis_distance, s, t)
 
 
+def _sensed_points(
+    pairs: np.ndarray, proximity: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles, pose: Geometry
+) -> np.ndarray:
+    """``(B, N, 3)`` nearest obstacle surface point of every firing link in its module's frame, 0 elsewhere.
+
+    ``pairs`` are the flat ``(B·N·M)`` indices of the firing links' nearest (link, obstacle)
+    pairs; only those are computed (usually few, often none).
+    """
+    b, n, m = pose.axis_distance.shape
+    out = np.zeros((b * n, 3))
+    if not pairs.size:
+        return out.reshape(b, n, 3)
+    links = pairs // m  # flat (B·N) link index
+    obstacle = (pairs // (n * m)) * m + pairs % m  # flat (B·M) obstacle index
+    origin = pose.origins.reshape(-1, 3)[links]
+    rotation = pose.rotations.reshape(-1, 3, 3)[links]
+    s = pose.axis_parameter.reshape(-1)[pairs]
+    t = pose.core_parameter.reshape(-1)[pairs]
+    axis_point = origin + rotation[:, :, 2] * (constants.lengths[links % n] * s)[:, None]
+    core = obstacles.starts.reshape(-1, 3)[obstacle] + obstacles.directions.reshape(-1, 3)[obstacle] * t[:, None]
+    # Surface point: from the obstacle's core towards the link axis, by the obstacle's radius.
+    towards = axis_point - core
+    norm = np.sqrt((towards * towards).sum(axis=1))
+    surface = core + towards * (obstacles.radii.reshape(-1)[obstacle] / np.maximum(norm, 1e-12))[:, None]
+    # R_iᵀ (surface − o_i), as a row vector times R_i.
+    out[links] = ((surface - origin)[:, None, :] @ rotation)[:, 0, :]
+    return out.reshape(b, n, 3)
+
+
 # -- health -------------------------------------------------------------------------------------------
 def failure_times(failures: Sequence[tuple[int, float]], num_modules: int) -> np.ndarray:
     """``(N,)`` time (s) at which each module fails; ``inf`` for modules that never fail."""
@@ -388,21 +417,7 @@ def read(
         flat = np.argmin(pose.axis_distance, axis=2).ravel() + np.arange(b * n) * m
         nearest_distance = pose.axis_distance.reshape(-1)[flat].reshape(b, n)
         proximity = nearest_distance <= sensor_range
-        # Surface point: from the obstacle's core towards the link axis, by the obstacle's radius.
-        obstacle = (flat // (n * m)) * m + flat % m  # index into the (B·M) obstacle rows
-        axis_point = origins.reshape(-1, 3) + (
-            rotations[..., :, 2] * constants.lengths[:, None] * pose.axis_parameter.reshape(-1)[flat].reshape(b, n, 1)
-        ).reshape(-1, 3)
-        core = (
-            obstacles.starts.reshape(-1, 3)[obstacle]
-            + obstacles.directions.reshape(-1, 3)[obstacle] * pose.core_parameter.reshape(-1)[flat][:, None]
-        )
-        towards = axis_point - core
-        radius = obstacles.radii.reshape(-1)[obstacle]
-        norm = np.sqrt(np.einsum("ik,ik->i", towards, towards))
-        surface = (core + towards * (radius / np.maximum(norm, 1e-12))[:, None]).reshape(b, n, 3)
-        local = np.einsum("bnji,bnj->bni", rotations, surface - origins)
-        obstacle_point = local * proximity[..., None]
+        obstacle_point = _sensed_points(flat[proximity.ravel()], proximity, constants, obstacles, pose)
         obstacle_distance = np.minimum(np.maximum(nearest_distance, 0.0), sensor_range)
         clearance = np.min(nearest_distance - constants.radii, axis=1)
     return Readings(

@@ -56,6 +56,26 @@ def test_batched_link_gaps_equal_the_reference_segment_distance():
     np.testing.assert_allclose(axis_point[1:], ref_axis_point[1:], atol=1e-9)
 
 
+def test_sensed_obstacle_points_equal_the_reference_surface_points_in_module_frames():
+    arm = _arm()
+    constants = core.ArmConstants.from_arm(arm)
+    rng = np.random.default_rng(2)
+    obstacles = [Bar(start=(0.05, -0.3, 0.2), end=(0.05, 0.3, 0.25), radius=0.015), Sphere((0.0, 0.06, 0.4), 0.03)]
+    angles = rng.uniform(-0.3, 0.3, (16, arm.num_modules, 2))
+    batch = core.BatchObstacles.from_lists([obstacles] * 16)
+    zeros = np.zeros((16, arm.num_modules))
+    r = core.read(angles, angles, zeros, np.zeros((16, 3)), constants, batch)
+    assert 0 < r.proximity.sum() < r.proximity.size  # some links sense, some do not
+    tips = r.origins + r.rotations[..., :, 2] * arm.lengths[:, None]
+    distance, _, surface = link_obstacle_geometry(r.origins, tips, obstacle_arrays(obstacles))
+    nearest = distance.argmin(axis=2)
+    for k, i in np.argwhere(r.proximity):
+        point = surface[k, i, nearest[k, i]]
+        expected = r.rotations[k, i].T @ (point - r.origins[k, i])
+        np.testing.assert_allclose(r.obstacle_point[k, i], expected, atol=1e-9)
+    np.testing.assert_array_equal(r.obstacle_point[~r.proximity], 0.0)
+
+
 def test_padding_obstacles_are_never_sensed_nor_counted():
     arm = _arm()
     constants = core.ArmConstants.from_arm(arm)
