@@ -310,6 +310,9 @@ def module_vec_env_class() -> type:
         Args:
             num_arms: arms simulated together; ``num_envs = num_arms · num_modules``.
             scenario, seed, **kwargs: as :class:`BatchedArmEnv`.
+
+        ``seed(s)`` (what ``PPO(seed=s)`` calls) makes the next ``reset()`` reseed the
+        whole batch from ``s``; later episodes continue each arm's own generator.
         """
 
         render_mode = None
