@@ -30,6 +30,7 @@ figures are in ``docs/reliability.md``); ``tests/test_soak.py`` runs a short one
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import sys
@@ -44,7 +45,7 @@ import pybullet
 from mdc_env.arm import HARDWARE_MODULE, MAX_LENGTH, MIN_LENGTH, SIMULATION_MODULE, ModuleSpec
 from mdc_env.env import OBS, ModularArmEnv
 from mdc_env.kinematics import forward_kinematics
-from mdc_env.obstacles import Obstacle, link_obstacle_geometry, obstacle_arrays
+from mdc_env.obstacles import Bar, Obstacle, link_obstacle_geometry, obstacle_arrays
 from mdc_env.scenarios import random_obstacle
 
 __all__ = [
@@ -457,6 +458,74 @@ def run_soak(episodes: int, seed: int, max_steps: int = 60, first: int = 0) -> t
     return stats, figures
 
 
+def press_into_bar(num_modules: int, all_joints: bool, steps: int = 100) -> dict[str, float]:
+    """Sweep a vertical arm about y into a bar crossing its first link (z = 80 mm) at full command.
+
+    ``all_joints``: every module commands +1 on θy; otherwise only module 0 does and the others hold.
+    Returns the worst penetration (m), the worst joint speed over ``max_velocity``, the largest base
+    tilt (rad; the link touches the bar at ≈ 0.39 rad) and the number of steps in contact.
+    """
+    bar = Bar(start=(0.06, -0.3, 0.08), end=(0.06, 0.3, 0.08), radius=0.01)
+    env = ModularArmEnv(
+        "paper_reach",
+        num_modules=num_modules,
+        obstacles=(bar,),
+        goal=[0.5, 0.0, 0.05],
+        terminate_on_success=False,
+        max_cycles=steps,
+    )
+    try:
+        env.reset(seed=0, options={"joint_angles": np.zeros((num_modules, 2))})
+        agents = env.possible_agents if all_joints else ["module_0"]
+        vmax = env.arm.column("max_velocity")[:, None]
+        out = {"penetration": 0.0, "speed_ratio": 0.0, "base_tilt": 0.0, "contact_steps": 0, "finite": True}
+        for _ in range(steps):
+            obs, rewards, _, _, infos = env.step({a: np.array([0.0, 1.0]) for a in agents})
+            v = _joint_matrix(obs, env.possible_agents, "joint_velocities")
+            out["finite"] &= bool(
+                all(np.all(np.isfinite(o)) for o in obs.values()) and math.isfinite(rewards["module_0"])
+            )
+            out["penetration"] = max(out["penetration"], -infos["module_0"]["min_clearance"])
+            out["speed_ratio"] = max(out["speed_ratio"], float(np.max(np.abs(v) / vmax)))
+            out["base_tilt"] = max(out["base_tilt"], float(obs["module_0"][OBS["joint_angles"]][1]))
+            out["contact_steps"] += int(infos["module_0"]["collisions"] > 0)
+        return out
+    finally:
+        env.close()
+
+
+def env_cycles(count: int, warm_up: int = 150) -> dict[str, float]:
+    """Create, reset, step and close ``count`` envs after ``warm_up`` others; RSS growth (MB) and open clients.
+
+    The warm-up absorbs a one-time RSS step of the first ~150 envs of a process (allocator pools).
+    """
+
+    def cycle(seed: int) -> None:
+        env = ModularArmEnv("random_obstacles", max_cycles=5)
+        env.reset(seed=seed)
+        for _ in range(3):
+            env.step({a: np.ones(2) for a in env.agents})
+        env.close()
+
+    clients = open_pybullet_clients()
+    start = rss_bytes()
+    for seed in range(warm_up):
+        cycle(seed)
+    gc.collect()
+    warm = rss_bytes()
+    for seed in range(count):
+        cycle(warm_up + seed)
+    gc.collect()
+    end = rss_bytes()
+    return {
+        "warm_up_growth_mb": (warm - start) / 2**20,
+        "growth_mb": (end - warm) / 2**20,
+        "per_env_kb": (end - warm) / max(count, 1) / 1024,
+        "clients_before": clients,
+        "clients_after": open_pybullet_clients(),
+    }
+
+
 def report(stats: SoakStats, figures: dict[str, float], seed: int) -> str:
     lines = [
         f"seed                 {seed}",
@@ -495,7 +564,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the whole run")
     parser.add_argument("--max-steps", type=int, default=60, help="longest episode (steps)")
     parser.add_argument("--first", type=int, default=0, help="index of the first episode (to replay one)")
+    parser.add_argument("--press", action="store_true", help="instead: press arms into a bar and print figures")
+    parser.add_argument("--env-cycles", type=int, default=0, help="instead: create and close this many envs")
     args = parser.parse_args(argv)
+    if args.press:
+        for n, all_joints in ((1, True), (2, True), (6, False), (6, True)):
+            r = press_into_bar(n, all_joints)
+            print(
+                f"{n} modules, {'every joint' if all_joints else 'base joint only':15} penetration "
+                f"{r['penetration'] * 1000:.3f} mm, speed {r['speed_ratio']:.3f} x max_velocity, base tilt "
+                f"{r['base_tilt']:.3f} rad, contact steps {r['contact_steps']}, finite {r['finite']}"
+            )
+        return 0
+    if args.env_cycles:
+        cycles = env_cycles(args.env_cycles)
+        print("\n".join(f"{key:18} {value:.2f}" for key, value in cycles.items()))
+        return 0 if cycles["clients_after"] == cycles["clients_before"] else 1
     stats, figures = run_soak(args.episodes, args.seed, args.max_steps, args.first)
     print(report(stats, figures, args.seed))
     return 1 if stats.violations else 0

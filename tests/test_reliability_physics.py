@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
@@ -17,59 +16,33 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import soak  # noqa: E402
 
 #: Deepest link-into-bar penetration (m) accepted while pressing at full command; measured 0.011 mm for one
-#: module and 2.9 mm for six modules (docs/reliability.md).
+#: module and 2.9 mm for six modules (``python benchmarks/soak.py --press``, docs/reliability.md).
 PRESS_PENETRATION_BOUND = 0.005
 #: Measured joint speed while a six-module arm is pressed into a bar can reach 3.36 × max_velocity
 #: (contact back-drives the joints, docs/reliability.md); this bound catches a blow-up.
 BACK_DRIVE_BOUND = 4.0
-
-VMAX = SIMULATION_MODULE.max_velocity
-
-
-def _press(make_env, num_modules: int, all_joints: bool, steps: int = 100):
-    """A vertical arm swept about y (towards +x) into a bar crossing its first link at z = 80 mm."""
-    bar = Bar(start=(0.06, -0.3, 0.08), end=(0.06, 0.3, 0.08), radius=0.01)
-    env = make_env(
-        scenario="paper_reach",
-        num_modules=num_modules,
-        obstacles=[bar],
-        goal=[0.5, 0.0, 0.05],
-        terminate_on_success=False,
-        max_cycles=steps,
-    )
-    env.reset(seed=0, options={"joint_angles": np.zeros((num_modules, 2))})
-    agents = env.possible_agents if all_joints else ["module_0"]
-    clearances, speeds, base_angles, contacts = [], [], [], 0
-    for _ in range(steps):
-        obs, rewards, _, _, infos = env.step({a: np.array([0.0, 1.0]) for a in agents})
-        assert all(np.all(np.isfinite(o)) for o in obs.values()) and math.isfinite(rewards["module_0"])
-        v = np.array([obs[a][OBS["joint_velocities"]] for a in env.possible_agents])
-        speeds.append(np.abs(v).max())
-        clearances.append(infos["module_0"]["min_clearance"])
-        base_angles.append(obs["module_0"][OBS["joint_angles"]][1])
-        contacts += infos["module_0"]["collisions"] > 0
-    return np.array(clearances), np.array(speeds), np.array(base_angles), contacts
 
 
 # Module 0's link touches the bar's surface when tilted by about 0.39 rad; crossing it needs well over 1 rad.
 CONTACT_TILT = 0.39
 
 
-def test_one_module_pressed_into_a_bar_at_full_command_stops_without_tunnelling_or_overspeed(make_env):
-    clearances, speeds, base_angles, contacts = _press(make_env, 1, all_joints=True)
-    assert contacts >= 90  # it keeps pressing for the whole episode
-    assert -clearances.min() <= PRESS_PENETRATION_BOUND
-    assert base_angles.max() <= CONTACT_TILT + 0.01  # stopped at the bar, not through it
-    assert speeds.max() <= VMAX + 1e-6
+@pytest.mark.parametrize("num_modules", [1, 2])
+def test_short_arm_pressed_into_a_bar_at_full_command_stops_without_tunnelling_or_overspeed(num_modules):
+    r = soak.press_into_bar(num_modules, all_joints=True)
+    assert r["finite"] and r["contact_steps"] >= 90  # it keeps pressing for the whole episode
+    assert r["penetration"] <= PRESS_PENETRATION_BOUND
+    assert r["base_tilt"] <= CONTACT_TILT + 0.01  # stopped at the bar, not through it
+    assert r["speed_ratio"] <= 1.0 + 1e-6
 
 
 @pytest.mark.parametrize("all_joints", [False, True], ids=["base_joint_only", "every_joint"])
-def test_six_modules_pressed_into_a_bar_stay_bounded_and_on_their_side(make_env, all_joints):
-    clearances, speeds, base_angles, contacts = _press(make_env, 6, all_joints=all_joints)
-    assert contacts >= 90
-    assert -clearances.min() <= PRESS_PENETRATION_BOUND  # no tunnelling: a few mm at most
-    assert base_angles.max() <= CONTACT_TILT + 0.01
-    assert speeds.max() <= BACK_DRIVE_BOUND * VMAX  # back-driven by the contact, never blown up
+def test_six_modules_pressed_into_a_bar_stay_bounded_and_on_their_side(all_joints):
+    r = soak.press_into_bar(6, all_joints=all_joints)
+    assert r["finite"] and r["contact_steps"] >= 90
+    assert r["penetration"] <= PRESS_PENETRATION_BOUND  # no tunnelling: a few mm at most
+    assert r["base_tilt"] <= CONTACT_TILT + 0.01
+    assert r["speed_ratio"] <= BACK_DRIVE_BOUND  # back-driven by the contact, never blown up
 
 
 def test_start_pose_inside_an_obstacle_is_rejected_at_reset(make_env):
