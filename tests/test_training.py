@@ -248,3 +248,18 @@ def test_batched_kinematic_vec_env_trains_through_the_cli(tmp_path):
     run = tmp_path / "ppo" / "random_reach_1"
     assert yaml.safe_load((run / "config.yml").read_text())["hyperparams"]["vec"] == "batched"
     assert json.loads((run / "summary.json").read_text())["num_timesteps"] == 1152
+
+
+def test_ship_copies_the_model_with_a_card_read_from_the_run(tmp_path):
+    from training.ship import ship
+
+    _run(tmp_path, "--timesteps", "700", "--seed", "9", *TINY)
+    run = tmp_path / "ppo" / "random_reach_1"
+    model_zip, card_path = ship(run, tmp_path / "models" / "tiny", which="final")
+    card = json.loads(card_path.read_text())
+    assert model_zip.read_bytes() == (run / "final_model.zip").read_bytes()
+    assert card["seed"] == 9 and card["timesteps"] == 768 and card["timesteps_unit"] == "module-samples"
+    assert card["commands"] == (run / "command.txt").read_text().splitlines()
+    assert card["wall_seconds"] > 0
+    assert card["eval_at_these_timesteps"]["timesteps"] == 768.0
+    assert "mdc_success_rate" in card["eval_at_these_timesteps"]
