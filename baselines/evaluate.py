@@ -164,6 +164,7 @@ class EpisodeResult:
 
     ``time_to_goal_s`` is ``None`` when the goal was not reached; ``min_clearance_mm`` (arm
     surface to the nearest obstacle surface over the episode) is ``None`` without obstacles;
+    ``peak_speed_mm_s`` is the end effector's largest displacement in one step over the step time;
     ``contacts`` sums the arm-obstacle contacts of every step and ``contact_steps`` counts
     steps with any; ``saturations`` sums joints at their range limit over steps;
     ``failed_modules`` is the count at the end.
@@ -176,6 +177,7 @@ class EpisodeResult:
     time_to_goal_s: float | None
     final_distance_mm: float
     path_length_mm: float
+    peak_speed_mm_s: float
     min_clearance_mm: float | None
     contacts: int
     contact_steps: int
@@ -235,6 +237,7 @@ def run_episode(
         if frames is not None and steps % frame_every == 0:
             frames.append(env.render())
     path = np.asarray(ee)
+    step_lengths = np.linalg.norm(np.diff(path, axis=0), axis=1)
     name = label or getattr(policy, "name", type(policy).__name__)
     trajectory = None
     if record:
@@ -254,7 +257,8 @@ def run_episode(
         success=time_to_goal is not None,
         time_to_goal_s=time_to_goal,
         final_distance_mm=float(info["distance"]) * 1000.0,
-        path_length_mm=float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1))) * 1000.0,
+        path_length_mm=float(np.sum(step_lengths)) * 1000.0,
+        peak_speed_mm_s=float(np.max(step_lengths, initial=0.0)) * 1000.0 / env.control_dt,
         min_clearance_mm=clearance * 1000.0 if math.isfinite(clearance) else None,
         contacts=contacts,
         contact_steps=contact_steps,
@@ -290,7 +294,15 @@ def run_episodes(
 
 
 # -- summaries -------------------------------------------------------------------------------------
-_NUMERIC = ("time_to_goal_s", "final_distance_mm", "path_length_mm", "min_clearance_mm", "contacts", "saturations")
+_NUMERIC = (
+    "time_to_goal_s",
+    "final_distance_mm",
+    "path_length_mm",
+    "peak_speed_mm_s",
+    "min_clearance_mm",
+    "contacts",
+    "saturations",
+)
 
 
 def _mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
@@ -333,6 +345,7 @@ TABLE_COLUMNS = (
     ("time", "time to goal (s)"),
     ("distance", "final distance (mm)"),
     ("path", "EE path (mm)"),
+    ("speed", "peak EE speed (mm/s)"),
     ("clearance", "min clearance (mm)"),
 )
 
@@ -349,6 +362,7 @@ def table_row(label: str, scenario: str, summary: Mapping[str, Any]) -> dict[str
         "time": _pm(summary["time_to_goal_s_mean"], summary["time_to_goal_s_std"]),
         "distance": _pm(summary["final_distance_mm_mean"], summary["final_distance_mm_std"]),
         "path": _pm(summary["path_length_mm_mean"], summary["path_length_mm_std"], 0),
+        "speed": _pm(summary["peak_speed_mm_s_mean"], summary["peak_speed_mm_s_std"], 0),
         "clearance": _pm(summary["min_clearance_mm_mean"], summary["min_clearance_mm_std"]),
     }
 

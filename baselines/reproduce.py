@@ -35,6 +35,7 @@ from baselines.evaluate import (
 )
 from baselines.mdc import MDCConfig, MDCController
 from baselines.reference import DLSController
+from mdc_env.arm import SIMULATION_MODULE
 
 __all__ = ["MDC_VARIANTS", "reproduce_command"]
 
@@ -48,6 +49,9 @@ MDC_VARIANTS: tuple[tuple[str, MDCConfig], ...] = (
     ("mdc repel + broadcast (2 hops)", MDCConfig(avoidance="repel", broadcast=True, broadcast_depth=2)),
     ("mdc repel + broadcast (to the base)", MDCConfig(avoidance="repel", broadcast=True, broadcast_depth=5)),
 )
+
+#: Sensor shell radius (m) of the "is the shell the limit?" rows (the paper's is 0.05 m).
+WIDE_SHELL = 0.15
 
 TAU_SWEEP = (0.1, 0.25, 0.5, 1.0)
 GROWTH_SWEEP = (1.0, 1.2)
@@ -80,15 +84,20 @@ def _paper_section(out: Path, log) -> tuple[str, list[dict[str, Any]]]:
 
 
 def _benchmark_section(episodes: int, seed: int, progress: bool) -> tuple[str, list[dict[str, Any]]]:
-    runs: list[tuple[str, Any, str]] = [
-        ("mdc", MDCController(), "random_reach"),
-        ("dls", DLSController(), "random_reach"),
+    runs: list[tuple[str, Any, str, dict[str, Any]]] = [
+        ("mdc", MDCController(), "random_reach", {}),
+        ("dls", DLSController(), "random_reach", {}),
     ]
-    runs += [(label, MDCController(config), "blocking_bars") for label, config in MDC_VARIANTS]
-    runs.append(("dls", DLSController(), "blocking_bars"))
+    runs += [(label, MDCController(config), "blocking_bars", {}) for label, config in MDC_VARIANTS]
+    runs.append(("dls", DLSController(), "blocking_bars", {}))
+    # Is the 50 mm proximity shell the limit? The same arm with a 3x larger shell.
+    wide = {"module": SIMULATION_MODULE.with_changes(sensor_range=WIDE_SHELL)}
+    shell = f", {WIDE_SHELL * 1000:.0f} mm shell"
+    runs.append(("mdc avoidance=repel" + shell, MDCController(), "blocking_bars", wide))
+    runs.append(("mdc repel + broadcast (2 hops)" + shell, MDCController(broadcast=True), "blocking_bars", wide))
     rows, records = [], []
-    for label, policy, scenario in runs:
-        results = run_episodes(policy, scenario, episodes, seed, label=label, progress=progress)
+    for label, policy, scenario, env_kwargs in runs:
+        results = run_episodes(policy, scenario, episodes, seed, label=label, progress=progress, env_kwargs=env_kwargs)
         rows.append(table_row(label, scenario, aggregate(results)))
         records.append(_record(label, scenario, results))
     return format_table(rows, markdown=True), records

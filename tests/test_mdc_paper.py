@@ -40,7 +40,9 @@ def test_after_the_link_failure_the_failed_module_stays_put_and_the_rest_still_r
 
 @pytest.mark.slow
 def test_on_blocking_bars_mdc_without_avoidance_hits_the_bars_and_repel_hits_them_less():
-    off = run_episodes(MDCController(avoidance="off"), "blocking_bars", 10, 0)
-    repel = run_episodes(MDCController(avoidance="repel", broadcast=True), "blocking_bars", 10, 0)
+    # The first 8 s are enough: the straight-ahead motion meets the bars within the first seconds.
+    short = {"max_cycles": 80}
+    off = run_episodes(MDCController(avoidance="off"), "blocking_bars", 10, 0, env_kwargs=short)
+    repel = run_episodes(MDCController(avoidance="repel", broadcast=True), "blocking_bars", 10, 0, env_kwargs=short)
     assert sum(r.contacts > 0 for r in off) >= 7  # the bars really are in the way
     assert sum(r.contact_steps for r in repel) < sum(r.contact_steps for r in off)
