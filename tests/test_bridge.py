@@ -228,3 +228,15 @@ def test_env_kwargs_reach_the_env_so_other_backends_work(make_vec):
     a = _rollout(venv, 1, _actions(7, 12))
     b = _rollout(make_vec({**REACH, "backend": "kinematic"}, num_arms=2), 1, _actions(7, 12))
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_step_penalty_lowers_every_reward_by_the_same_constant(make_vec):
+    from training.wrappers import StepPenalty
+
+    actions = _actions(3, 6)
+    plain = _rollout(make_vec(REACH, num_arms=1), 0, actions)
+    shaped = _rollout(StepPenalty(make_vec(REACH, num_arms=1), 0.25), 0, actions)
+    for k in range(2, len(plain), 3):  # rewards sit at positions 2, 5, 8 of the trace
+        np.testing.assert_allclose(shaped[k], plain[k] - 0.25, rtol=1e-6)
+    with pytest.raises(ValueError, match="penalty"):
+        StepPenalty(make_vec(REACH, num_arms=1), -1.0)

@@ -52,6 +52,7 @@ from training.bridge import ModuleVecEnv, default_start_method
 from training.callbacks import ComparisonEvalCallback, TqdmProgressCallback, mdc_evaluator
 from training.evaluation import run_gym_episodes, run_module_episodes, shared_actor
 from training.features import ErrorFeaturesExtractor
+from training.wrappers import StepPenalty
 
 __all__ = ["ALGOS", "ENV_IDS", "build_env", "load_hyperparams", "main", "make_model", "train"]
 
@@ -81,6 +82,7 @@ RUN_KEYS = (
     "save_freq",
     "mdc_kwargs",
     "save_replay_buffer",
+    "step_penalty",
 )
 _ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU, "leaky_relu": torch.nn.LeakyReLU}
 _GYM_ONLY_KWARGS = ("reward_type",)  # GoalArmEnv arguments the parallel env (MDC) does not take
@@ -183,7 +185,13 @@ def _batched_vec_env(kwargs: Mapping[str, Any], num_arms: int) -> VecEnv:
 
 
 def build_env(env: str, scenario: str, params: Mapping[str, Any]) -> VecEnv:
-    """The training VecEnv for ``--env`` (``shared``, ``centralized`` or ``goal``)."""
+    """The training VecEnv for ``--env`` (``shared``, ``centralized`` or ``goal``), with ``step_penalty`` if set."""
+    venv = _base_env(env, scenario, params)
+    penalty = float(params.get("step_penalty", 0.0))
+    return StepPenalty(venv, penalty) if penalty > 0 else venv
+
+
+def _base_env(env: str, scenario: str, params: Mapping[str, Any]) -> VecEnv:
     kwargs = env_kwargs_for(scenario, params)
     workers = int(params.get("n_workers", 0))
     start_method = params.get("start_method") or default_start_method()
