@@ -380,7 +380,9 @@ def check_limits(
         )
 
 
-def run_episode(rng: np.random.Generator, index: int, max_steps: int, stats: SoakStats) -> None:
+def run_episode(
+    rng: np.random.Generator, index: int, max_steps: int, stats: SoakStats, backend: str = "pybullet"
+) -> None:
     """One random episode, every step checked; exceptions are violations, never crashes."""
     scenario = str(rng.choice(SCENARIO_NAMES))
     modules, raised = random_modules(rng, base_turns_90=scenario == "paper_reach")
@@ -390,7 +392,8 @@ def run_episode(rng: np.random.Generator, index: int, max_steps: int, stats: Soa
     policy = str(rng.choice(POLICIES))
     stats.policies[policy] = stats.policies.get(policy, 0) + 1
     where = f"episode {index} ({scenario}, {len(modules)} modules, {policy})"
-    env = ModularArmEnv(scenario, modules=modules, max_cycles=steps, terminate_on_success=bool(rng.random() < 0.5))
+    terminate = bool(rng.random() < 0.5)
+    env = ModularArmEnv(scenario, modules=modules, max_cycles=steps, terminate_on_success=terminate, backend=backend)
     try:
         sampled = env.scenario.sample(rng)
         options = {
@@ -436,7 +439,9 @@ def open_pybullet_clients(max_clients: int = 1024) -> int:
     return sum(pybullet.getConnectionInfo(physicsClientId=i)["isConnected"] for i in range(max_clients))
 
 
-def run_soak(episodes: int, seed: int, max_steps: int = 60, first: int = 0) -> tuple[SoakStats, dict[str, float]]:
+def run_soak(
+    episodes: int, seed: int, max_steps: int = 60, first: int = 0, backend: str = "pybullet"
+) -> tuple[SoakStats, dict[str, float]]:
     """Run episodes ``first … first + episodes − 1``; returns the stats and the process figures (RSS, clients, time).
 
     Episode ``k`` draws everything from ``default_rng([seed, k])``, so any episode a run reports can be
@@ -447,7 +452,7 @@ def run_soak(episodes: int, seed: int, max_steps: int = 60, first: int = 0) -> t
     rss_before = rss_bytes()
     start = time.perf_counter()
     for index in range(first, first + episodes):
-        run_episode(np.random.default_rng([seed, index]), index, max_steps, stats)
+        run_episode(np.random.default_rng([seed, index]), index, max_steps, stats, backend)
     figures = {
         "seconds": time.perf_counter() - start,
         "rss_before_mb": rss_before / 2**20,
@@ -564,6 +569,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the whole run")
     parser.add_argument("--max-steps", type=int, default=60, help="longest episode (steps)")
     parser.add_argument("--first", type=int, default=0, help="index of the first episode (to replay one)")
+    parser.add_argument("--backend", default="pybullet", help="physics backend: pybullet or kinematic")
     parser.add_argument("--press", action="store_true", help="instead: press arms into a bar and print figures")
     parser.add_argument("--env-cycles", type=int, default=0, help="instead: create and close this many envs")
     args = parser.parse_args(argv)
@@ -580,7 +586,7 @@ def main(argv: list[str] | None = None) -> int:
         cycles = env_cycles(args.env_cycles)
         print("\n".join(f"{key:18} {value:.2f}" for key, value in cycles.items()))
         return 0 if cycles["clients_after"] == cycles["clients_before"] else 1
-    stats, figures = run_soak(args.episodes, args.seed, args.max_steps, args.first)
+    stats, figures = run_soak(args.episodes, args.seed, args.max_steps, args.first, args.backend)
     print(report(stats, figures, args.seed))
     return 1 if stats.violations else 0
 

@@ -83,3 +83,10 @@ def test_soak_main_prints_the_figures_and_exits_zero(capsys):
     out = capsys.readouterr().out
     for key in ("episodes", "steps", "violations           0", "RSS before / after"):
         assert key in out
+
+
+@pytest.mark.slow
+def test_short_soak_of_the_kinematic_backend_finds_no_violation():
+    stats, _ = soak.run_soak(episodes=20, seed=54321, max_steps=30, backend="kinematic")
+    assert stats.violations == []
+    assert stats.max_penetration == 0.0  # the kinematic backend stops links at obstacle surfaces
