@@ -206,6 +206,8 @@ class SoakStats:
     max_acceleration_excess: float = 0.0  # rad/s² beyond max_acceleration in free motion, brakes excluded
     contact_angle_excess: float = 0.0  # rad beyond ±joint_limit after a contact
     contact_velocity_ratio: float = 0.0  # max |v| / max_velocity after a contact
+    contact_velocity_where: str = ""  # the episode and step of that worst case, to replay it
+    penetration_where: str = ""
     contact_acceleration_ratio: float = 0.0  # max |Δv / dt| / max_acceleration after a contact
     contact_failed_speed: float = 0.0  # rad/s of a braked module back-driven after a contact
     contact_space_exits: int = 0  # observations whose joint angles left [-π, π] after a contact
@@ -296,7 +298,8 @@ def check_step(
     healthy = _joint_matrix(obs, agents, "healthy")[:, 0] > 0.5
     clearance = infos[agents[0]]["min_clearance"]
     penetration = max(0.0, -clearance) if has_obstacles else 0.0
-    stats.max_penetration = max(stats.max_penetration, penetration)
+    if penetration > stats.max_penetration:
+        stats.max_penetration, stats.penetration_where = penetration, where
     if penetration > PENETRATION_BOUND:
         stats.violation(where, f"penetration {penetration * 1000:.2f} mm > {PENETRATION_BOUND * 1000} mm")
     at_obstacle = infos[agents[0]]["collisions"] > 0 or (has_obstacles and clearance < CONTACT_CLEARANCE)
@@ -307,7 +310,7 @@ def check_step(
     if touched:
         # Once a link has touched an obstacle the motors may be back-driven (see the module docstring):
         # measured, not enforced.
-        record_excursions(stats, q, v, previous, healthy, env.control_dt, limits)
+        record_excursions(stats, where, q, v, previous, healthy, env.control_dt, limits)
         return current
     check_limits(stats, where, q, v, previous, env.control_dt, limits)
     return current
@@ -319,6 +322,7 @@ def _excess(value: np.ndarray, limit: np.ndarray) -> float:
 
 def record_excursions(
     stats: SoakStats,
+    where: str,
     q: np.ndarray,
     v: np.ndarray,
     previous: dict[str, np.ndarray] | None,
@@ -329,7 +333,9 @@ def record_excursions(
     """Worst limit excursions since an episode's first obstacle contact."""
     stats.touched_steps += 1
     stats.contact_angle_excess = max(stats.contact_angle_excess, _excess(q, limits.joint_limit))
-    stats.contact_velocity_ratio = max(stats.contact_velocity_ratio, float(np.max(np.abs(v) / limits.max_velocity)))
+    ratio = float(np.max(np.abs(v) / limits.max_velocity))
+    if ratio > stats.contact_velocity_ratio:
+        stats.contact_velocity_ratio, stats.contact_velocity_where = ratio, where
     if previous is not None:
         acceleration = np.abs(v - previous["v"]) / dt
         stats.contact_acceleration_ratio = max(
@@ -545,10 +551,11 @@ def report(stats: SoakStats, figures: dict[str, float], seed: int) -> str:
         f"(tolerance {ACCELERATION_TOLERANCE:.0e})",
         f"failure brakes above max_acceleration (documented exception): {stats.braking_steps}",
         f"steps touching an obstacle {stats.contact_steps}; steps at or after a contact {stats.touched_steps}",
-        f"worst penetration    {stats.max_penetration * 1000:.3f} mm (bound {PENETRATION_BOUND * 1000:.1f} mm)",
+        f"worst penetration    {stats.max_penetration * 1000:.3f} mm (bound {PENETRATION_BOUND * 1000:.1f} mm) "
+        f"in {stats.penetration_where or '-'}",
         "after a contact (measured, not enforced):",
         f"  worst angle beyond the range limit  {stats.contact_angle_excess:.4f} rad",
-        f"  worst |velocity| / max_velocity     {stats.contact_velocity_ratio:.3f}",
+        f"  worst |velocity| / max_velocity     {stats.contact_velocity_ratio:.3f} in {stats.contact_velocity_where or '-'}",
         f"  worst |accel.| / max_acceleration   {stats.contact_acceleration_ratio:.3f}",
         f"  worst speed of a braked module      {stats.contact_failed_speed:.4f} rad/s",
         f"  observations with joint angles beyond ±pi {stats.contact_space_exits}",
