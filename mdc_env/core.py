@@ -17,7 +17,7 @@ it can, and ``np.minimum``/``np.maximum`` replace the slower ``np.clip``.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -126,41 +126,71 @@ class BatchObstacles:
 
     ``starts``/``ends`` ``(B, M, 3)`` world m, ``radii`` ``(B, M)`` m, ``valid`` ``(B, M)``
     (False for padding). Padding capsules sit :data:`_FAR` away and are masked out of
-    every minimum, so they are never sensed nor counted. Derived per-obstacle terms of
-    the segment distance (direction, squared length) are computed once here.
+    every minimum, so they are never sensed nor counted.
+
+    The per-obstacle terms of the segment distance are derived once here, laid out for
+    speed: segment matrices transposed *and contiguous* (a batched matrix product with a
+    transposed view is about 3× slower), and, through :meth:`expanded`, the terms as full
+    ``(B, N, M)`` arrays (elementwise operations that broadcast a ``(B, 1, M)`` operand
+    are 3–5× slower than same-shape ones on these small arrays).
     """
 
     starts: np.ndarray
     ends: np.ndarray
     radii: np.ndarray
     valid: np.ndarray
-    directions: np.ndarray  # (B, M, 3) ends − starts
-    squared_lengths: np.ndarray  # (B, 1, M)
-    start_dot_direction: np.ndarray  # (B, 1, M)
-    start_squared: np.ndarray  # (B, 1, M) |start|²
+    directions: np.ndarray = field(init=False, repr=False)  # (B, M, 3) ends − starts
+    starts_t: np.ndarray = field(init=False, repr=False)  # (B, 3, M) contiguous
+    directions_t: np.ndarray = field(init=False, repr=False)  # (B, 3, M) contiguous
+    _expanded: dict = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        directions = self.ends - self.starts
+        object.__setattr__(self, "directions", directions)
+        object.__setattr__(self, "starts_t", np.ascontiguousarray(self.starts.transpose(0, 2, 1)))
+        object.__setattr__(self, "directions_t", np.ascontiguousarray(directions.transpose(0, 2, 1)))
+        object.__setattr__(self, "_expanded", {})
 
     @property
     def count(self) -> int:
         """``M``, the padded obstacle count."""
         return int(self.radii.shape[1])
 
+    def expanded(self, lengths: np.ndarray) -> dict[str, np.ndarray]:
+        """Distance terms as full ``(B, N, M)`` arrays for links of ``lengths`` (m); cached per arm.
+
+        Keys: ``a`` (squared link length), ``e`` (squared segment length), ``inverse_e`` (0 for
+        spheres), ``start_dot_direction``, ``start_squared``, ``radii``, ``valid``.
+        """
+        key = lengths.tobytes()
+        cached = self._expanded.get(key)
+        if cached is None:
+            shape = (self.radii.shape[0], lengths.shape[0], self.count)
+            d = self.directions
+            e = np.einsum("bmk,bmk->bm", d, d)
+            per_obstacle = {
+                "e": e,
+                "inverse_e": np.divide(1.0, e, out=np.zeros_like(e), where=e > 0.0),
+                "start_dot_direction": np.einsum("bmk,bmk->bm", self.starts, d),
+                "start_squared": np.einsum("bmk,bmk->bm", self.starts, self.starts),
+                "radii": self.radii,
+                "valid": self.valid,
+            }
+            cached = {name: np.broadcast_to(v[:, None, :], shape).copy() for name, v in per_obstacle.items()}
+            cached["a"] = np.broadcast_to((lengths * lengths)[None, :, None], shape).copy()
+            self._expanded[key] = cached
+        return cached
+
     def take(self, rows: np.ndarray) -> BatchObstacles:
         """The obstacles of some arms of the batch (``rows`` index the first axis)."""
-        return BatchObstacles(**{name: getattr(self, name)[rows] for name in _OBSTACLE_FIELDS})
+        return BatchObstacles(self.starts[rows], self.ends[rows], self.radii[rows], self.valid[rows])
 
-    @classmethod
-    def from_arrays(cls, starts: np.ndarray, ends: np.ndarray, radii: np.ndarray, valid: np.ndarray) -> BatchObstacles:
-        directions = ends - starts
-        return cls(
-            starts=starts,
-            ends=ends,
-            radii=radii,
-            valid=valid,
-            directions=directions,
-            squared_lengths=np.einsum("bmk,bmk->bm", directions, directions)[:, None, :],
-            start_dot_direction=np.einsum("bmk,bmk->bm", starts, directions)[:, None, :],
-            start_squared=np.einsum("bmk,bmk->bm", starts, starts)[:, None, :],
-        )
+    def with_rows(self, rows: np.ndarray, other: BatchObstacles) -> BatchObstacles:
+        """A copy whose arms ``rows`` hold ``other``'s obstacles (same padded count)."""
+        arrays = [a.copy() for a in (self.starts, self.ends, self.radii, self.valid)]
+        for array, new in zip(arrays, (other.starts, other.ends, other.radii, other.valid), strict=True):
+            array[rows] = new
+        return BatchObstacles(*arrays)
 
     @classmethod
     def from_lists(cls, per_arm: Sequence[Sequence[Obstacle]], count: int | None = None) -> BatchObstacles:
@@ -177,19 +207,7 @@ class BatchObstacles:
             arrays = obstacle_arrays(obstacles)
             j = len(arrays)
             starts[k, :j], ends[k, :j], radii[k, :j], valid[k, :j] = arrays.starts, arrays.ends, arrays.radii, True
-        return cls.from_arrays(starts, ends, radii, valid)
-
-
-_OBSTACLE_FIELDS = (
-    "starts",
-    "ends",
-    "radii",
-    "valid",
-    "directions",
-    "squared_lengths",
-    "start_dot_direction",
-    "start_squared",
-)
+        return cls(starts, ends, radii, valid)
 
 
 @dataclass
@@ -263,29 +281,29 @@ def _link_axis_to_obstacles(
     the expansion's rounding error is below 1e-8 m even at zero distance. Zero-length
     obstacle segments (spheres) give ``t = 0``.
     """
-    lengths = constants.lengths[:, None]  # (N, 1)
-    d1 = rotations[..., :, 2] * lengths  # (B, N, 3) link axis vectors
-    a = lengths * lengths  # (N, 1) squared link lengths, never 0
-    d2t = obstacles.directions.transpose(0, 2, 1)  # (B, 3, M)
-    e = obstacles.squared_lengths  # (B, 1, M)
-    b = d1 @ d2t  # (B, N, M)
-    p1p2 = origins @ obstacles.starts.transpose(0, 2, 1)  # (B, N, M)
+    full = obstacles.expanded(constants.lengths)
+    a, e = full["a"], full["e"]  # (B, N, M) squared link and segment lengths
+    d1 = rotations[..., :, 2] * constants.lengths[:, None]  # (B, N, 3) link axis vectors
+    b = d1 @ obstacles.directions_t  # (B, N, M)
     # c = d1·(p1 − p2), f = d2·(p1 − p2), |p1 − p2|², without forming the differences.
-    c = np.einsum("bnk,bnk->bn", d1, origins)[..., None] - d1 @ obstacles.starts.transpose(0, 2, 1)
-    f = origins @ d2t - obstacles.start_dot_direction
-    rr = np.einsum("bnk,bnk->bn", origins, origins)[..., None] - 2.0 * p1p2 + obstacles.start_squared
-    denom = a * e - b * b
-    general = denom > 1e-9 * a * e  # not parallel and not a sphere
-    s = np.where(general, (b * f - c * e) / np.where(general, denom, 1.0), -c / a)
+    c = np.einsum("bnk,bnk->bn", d1, origins)[..., None] - d1 @ obstacles.starts_t
+    f = origins @ obstacles.directions_t - full["start_dot_direction"]
+    rr = np.einsum("bnk,bnk->bn", origins, origins)[..., None] - 2.0 * (origins @ obstacles.starts_t)
+    rr += full["start_squared"]
+    ae = a * e
+    denom = ae - b * b
+    general = denom > 1e-9 * ae  # not parallel and not a sphere
+    s = -c / a
+    np.divide(b * f - c * e, denom, out=s, where=general)
     s = np.minimum(np.maximum(s, 0.0), 1.0)
-    t = (b * s + f) / np.where(e > 0.0, e, 1.0)  # b = f = 0 for spheres, so t = 0
+    t = (b * s + f) * full["inverse_e"]  # b = f = 0 and 1/e := 0 for spheres, so t = 0
     t = np.minimum(np.maximum(t, 0.0), 1.0)
     # Best s for the clamped t: equal to the unclamped optimum when t was inside [0, 1].
     s = np.minimum(np.maximum((b * t - c) / a, 0.0), 1.0)
     # |p1 + s d1 − p2 − t d2|² expanded in the dot products above.
-    squared = rr + a * s * s + e * t * t + 2.0 * (c * s - f * t - b * s * t)
+    squared = rr + s * (a * s + 2.0 * (c - b * t)) + t * (e * t - 2.0 * f)
     centre = np.sqrt(np.maximum(squared, 0.0))
-    axis_distance = np.where(obstacles.valid[:, None, :], centre - obstacles.radii[:, None, :], np.inf)
+    axis_distance = np.where(full["valid"], centre - full["radii"], np.inf)
     return s, t, axis_distance
 
 

@@ -178,10 +178,7 @@ class BatchedArmEnv:
             self.physics.set_obstacles(BatchObstacles.from_lists(self._obstacle_lists, count=wanted))
             return
         fresh = BatchObstacles.from_lists([self._obstacle_lists[k] for k in rows], count=current.count)
-        merged = {name: value.copy() for name, value in vars(current).items()}
-        for name, value in merged.items():
-            value[rows] = getattr(fresh, name)
-        self.physics.set_obstacles(BatchObstacles(**merged))
+        self.physics.set_obstacles(current.with_rows(rows, fresh))
 
     # -- stepping ------------------------------------------------------------------------------------
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
