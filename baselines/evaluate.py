@@ -165,6 +165,7 @@ class EpisodeResult:
     ``time_to_goal_s`` is ``None`` when the goal was not reached; ``min_clearance_mm`` (arm
     surface to the nearest obstacle surface over the episode) is ``None`` without obstacles;
     ``peak_speed_mm_s`` is the end effector's largest displacement in one step over the step time;
+    ``goal_reach_fraction`` is the goal's distance from the arm's base over the arm's reach;
     ``contacts`` sums the arm-obstacle contacts of every step and ``contact_steps`` counts
     steps with any; ``saturations`` sums joints at their range limit over steps;
     ``failed_modules`` is the count at the end.
@@ -178,6 +179,7 @@ class EpisodeResult:
     final_distance_mm: float
     path_length_mm: float
     peak_speed_mm_s: float
+    goal_reach_fraction: float
     min_clearance_mm: float | None
     contacts: int
     contact_steps: int
@@ -259,6 +261,7 @@ def run_episode(
         final_distance_mm=float(info["distance"]) * 1000.0,
         path_length_mm=float(np.sum(step_lengths)) * 1000.0,
         peak_speed_mm_s=float(np.max(step_lengths, initial=0.0)) * 1000.0 / env.control_dt,
+        goal_reach_fraction=float(np.linalg.norm(np.asarray(info["goal"]) - env.arm.base_position)) / env.arm.reach,
         min_clearance_mm=clearance * 1000.0 if math.isfinite(clearance) else None,
         contacts=contacts,
         contact_steps=contact_steps,

@@ -111,7 +111,7 @@ def _draw_end_effector(axes: Sequence, traj: Trajectory) -> None:
     mm = 1000.0
     ee = traj.end_effector * mm
     to_goal = traj.goal * mm - ee
-    for ax, data, what in ((axes[0], ee, "end effector (mm)"), (axes[1], to_goal, "goal − end effector (mm)")):
+    for ax, data, what in ((axes[0], ee, "EE position (mm)"), (axes[1], to_goal, "goal − EE (mm)")):
         for k, axis in enumerate("xyz"):
             ax.plot(traj.times, data[:, k], label=axis)
         ax.set_ylabel(what)

@@ -192,11 +192,17 @@ class DLSController:
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
     ) -> tuple[np.ndarray, None]:
         """SB3-style on the **global** state (the ``mdc_env/ModularArm-v0`` observation) → ``(2N,)`` action."""
+        if self._arm is None:
+            raise RuntimeError("DLSController needs reset(env) or bind(arm, obstacles) before use")
         obs = np.asarray(observation, dtype=np.float64)
+        expected = 8 * self._arm.num_modules + 6
+        if obs.shape[-1] != expected or obs.ndim > 2:
+            raise ValueError(
+                f"DLSController is centralized: pass the global state() of shape ({expected},) or (B, {expected}), "
+                f"not {obs.shape} (one module's observation has {OBS_DIM} entries)"
+            )
         if obs.ndim == 2:
             return np.stack([self._from_state(row).ravel() for row in obs]).astype(np.float32), None
-        if obs.shape == (OBS_DIM,) and self._arm is not None and self._arm.num_modules * 8 + 6 != OBS_DIM:
-            raise ValueError("DLSController is centralized: pass the global state(), not one module's observation")
         return self._from_state(obs).ravel().astype(np.float32), None
 
     def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -4,7 +4,8 @@ Writes into ``--out`` (default ``docs/results``):
 
 * ``mdc_<scenario>.png`` (+ ``_path``, ``_angles``, ``_end_effector``) for ``paper_reach``,
   ``paper_long_third_link``, ``paper_link_failure`` and ``paper_two_bars`` (figs. 4-7),
-  and ``mdc_paper_two_bars.gif``;
+  ``mdc_paper_two_bars.gif``, and ``mdc-off_blocking_bars_seed0.png`` /
+  ``mdc-repel-broadcast_blocking_bars_seed0.png`` (one blocking_bars episode without and with avoidance);
 * ``results.md``: the paper table (one deterministic episode per scenario, seed 0, every
   avoidance variant on ``paper_two_bars``), the benchmark (``--episodes`` seeded episodes of
   MDC and DLS on ``random_reach`` and of every MDC avoidance variant and DLS on
@@ -23,6 +24,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from baselines.evaluate import (
     EpisodeResult,
     _json_ready,
@@ -34,6 +37,7 @@ from baselines.evaluate import (
     write_figures,
 )
 from baselines.mdc import MDCConfig, MDCController
+from baselines.plotting import plot_summary
 from baselines.reference import DLSController
 from mdc_env.arm import SIMULATION_MODULE
 
@@ -78,6 +82,10 @@ def _paper_section(out: Path, log) -> tuple[str, list[dict[str, Any]]]:
             results = run_episodes(policy, scenario, 1, 0, label=label)
             rows.append(table_row(label, scenario, aggregate(results)))
             records.append(_record(label, scenario, results))
+    for stem, config in (("mdc-off", MDCConfig(avoidance="off")), ("mdc-repel-broadcast", MDCConfig(broadcast=True))):
+        traj = run_episodes(MDCController(config), "blocking_bars", 1, 0, label=stem, record_first=True)[0].trajectory
+        assert traj is not None
+        log(f"wrote {plot_summary(traj, out / f'{stem}_blocking_bars_seed0.png')}")
     video, count = record_video(MDCController(), "paper_two_bars", 0, out / "mdc_paper_two_bars.gif", frame_every=2)
     log(f"wrote {video} ({count} frames)")
     return format_table(rows, markdown=True), records
@@ -95,12 +103,28 @@ def _benchmark_section(episodes: int, seed: int, progress: bool) -> tuple[str, l
     shell = f", {WIDE_SHELL * 1000:.0f} mm shell"
     runs.append(("mdc avoidance=repel" + shell, MDCController(), "blocking_bars", wide))
     runs.append(("mdc repel + broadcast (2 hops)" + shell, MDCController(broadcast=True), "blocking_bars", wide))
-    rows, records = [], []
+    rows, records, misses = [], [], []
     for label, policy, scenario, env_kwargs in runs:
         results = run_episodes(policy, scenario, episodes, seed, label=label, progress=progress, env_kwargs=env_kwargs)
         rows.append(table_row(label, scenario, aggregate(results)))
         records.append(_record(label, scenario, results))
-    return format_table(rows, markdown=True), records
+        if scenario == "random_reach":
+            misses.append(_misses(label, results))
+    return format_table(rows, markdown=True) + "\n\n" + "\n".join(misses), records
+
+
+def _misses(label: str, results: Sequence[EpisodeResult]) -> str:
+    """The failed episodes of a row: seed, final distance, and how far out the goal was."""
+    failed = [r for r in results if not r.success]
+    items = [
+        f"seed {r.seed}: {r.final_distance_mm:.0f} mm left, goal at {100 * r.goal_reach_fraction:.0f} % of the reach"
+        for r in failed
+    ]
+    share = [100 * r.goal_reach_fraction for r in results]
+    return (
+        f"- {label} on random_reach missed {len(failed)}: " + ("; ".join(items) or "none") + ". "
+        f"(Goals of all episodes: {min(share):.0f}-{max(share):.0f} % of the reach, median {np.median(share):.0f} %.)"
+    )
 
 
 def _tau_section(episodes: int, seed: int) -> tuple[str, list[dict[str, Any]]]:

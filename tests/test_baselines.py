@@ -55,6 +55,8 @@ def test_dls_predict_takes_the_global_state_and_matches_act(make_env):
     assert state is None and action.shape == (12,) and np.max(np.abs(action)) <= 1.0 + 1e-6
     actions = controller.act(obs)
     np.testing.assert_allclose(np.concatenate([actions[a] for a in env.possible_agents]), action)
+    with pytest.raises(ValueError, match="centralized"):
+        controller.predict(obs["module_0"])
 
 
 def test_dls_task_rates_move_the_end_effector_towards_the_goal():

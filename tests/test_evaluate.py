@@ -33,6 +33,10 @@ def test_metrics_of_a_successful_episode_are_consistent(make_env):
     straight = np.linalg.norm(traj.end_effector[-1] - traj.end_effector[0]) * 1000
     assert result.path_length_mm >= straight - 1e-6
     assert result.min_clearance_mm is None  # no obstacles
+    goal_from_base = np.linalg.norm(traj.goal - np.array(env.arm.base_position))
+    assert result.goal_reach_fraction == pytest.approx(goal_from_base / env.arm.reach)
+    step_speeds = np.linalg.norm(np.diff(traj.end_effector, axis=0), axis=1) / env.control_dt * 1000
+    assert result.peak_speed_mm_s == pytest.approx(step_speeds.max())
     assert traj.angles.shape == (result.steps + 1, 6, 2) and traj.times[-1] == pytest.approx(result.time_to_goal_s)
 
 
@@ -183,5 +187,7 @@ def test_reproduce_writes_the_paper_figures_and_table(tmp_path):
         assert (tmp_path / f"mdc_{scenario}_path.png").stat().st_size > 20_000
         assert f"| mdc | {scenario} |" in text
     assert (tmp_path / "mdc_paper_two_bars.gif").exists()
+    for stem in ("mdc-off", "mdc-repel-broadcast"):
+        assert (tmp_path / f"{stem}_blocking_bars_seed0.png").stat().st_size > 20_000
     assert json.loads((tmp_path / "results.json").read_text())["paper"][0]["summary"]["success_rate"] == 1.0
     assert data["command"].startswith("mdc-eval reproduce")
