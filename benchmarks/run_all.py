@@ -19,7 +19,7 @@ BENCHMARKS = (
     "kinematic_vs_pybullet",
     "physics_settings",
 )
-_CHATTER = ("argv[0]", "PyBullet: Constraint Solver", "switched solver", "pybullet build time", "Warning: ")
+_CHATTER = ("argv[", "PyBullet: Constraint Solver", "switched solver", "pybullet build time", "Warning: ")
 
 
 def main() -> int:

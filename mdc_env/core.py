@@ -182,8 +182,11 @@ class BatchObstacles:
         return cached
 
     def take(self, rows: np.ndarray) -> BatchObstacles:
-        """The obstacles of some arms of the batch (``rows`` index the first axis)."""
-        return BatchObstacles(self.starts[rows], self.ends[rows], self.radii[rows], self.valid[rows])
+        """The obstacles of some arms of the batch (``rows`` index the first axis), caches included."""
+        subset = BatchObstacles(self.starts[rows], self.ends[rows], self.radii[rows], self.valid[rows])
+        for key, arrays in self._expanded.items():  # slicing is far cheaper than recomputing
+            subset._expanded[key] = {name: value[rows] for name, value in arrays.items()}
+        return subset
 
     def with_rows(self, rows: np.ndarray, other: BatchObstacles) -> BatchObstacles:
         """A copy whose arms ``rows`` hold ``other``'s obstacles (same padded count)."""

@@ -139,9 +139,8 @@ class KinematicBatch:
             lo, hi, g_lo, g_hi = low[active], high[active], low_gap[active], high_gap[active]
             # Secant point, kept inside the inner 98 % of the bracket so the bracket always shrinks.
             alpha = lo + (hi - lo) * np.minimum(np.maximum(g_lo / (g_lo - g_hi), 0.01), 0.99)
-            pose = geometry(
-                start[active] + alpha[:, None, None] * delta[active], self.constants, obstacles.take(active)
-            )
+            subset = obstacles if active.size == rows.size else obstacles.take(active)
+            pose = geometry(start[active] + alpha[:, None, None] * delta[active], self.constants, subset)
             gap = (pose.axis_distance - radii).min(axis=(1, 2))
             free = gap >= 0.0
             last = side[active]
