@@ -240,3 +240,12 @@ def test_step_penalty_lowers_every_reward_by_the_same_constant(make_vec):
         np.testing.assert_allclose(shaped[k], plain[k] - 0.25, rtol=1e-6)
     with pytest.raises(ValueError, match="penalty"):
         StepPenalty(make_vec(REACH, num_arms=1), -1.0)
+
+
+def test_render_gives_one_frame_per_arm(make_vec):
+    venv = make_vec({**REACH, "render_mode": "rgb_array", "render_size": (64, 48)}, num_arms=2)
+    venv.seed(0)
+    venv.reset()
+    frames = venv.get_images()
+    assert [f.shape for f in frames] == [(48, 64, 3)] * 2
+    assert venv.render(mode="rgb_array").shape == (96, 64, 3)  # SB3 tiles the arms' frames
