@@ -7,7 +7,8 @@ per-obstacle query cost, not contact dynamics). Both take a fixed smooth command
 (sinusoids). Each sweep is timed interleaved; a least-squares line is fitted to µs
 per step and printed with its r² (near 1 = linear growth).
 
-Besides the linear fit it prints the log-log slope, the growth exponent (1 = linear).
+Besides the linear fit it prints the log-log slope, the growth exponent (1 = linear),
+and the physics part of each step (the backend's ``step``: motor command and substeps).
 
 Run: ``python -m benchmarks.scaling`` (≈ 1 min); ``--backend kinematic`` for the
 kinematic backend.
@@ -17,6 +18,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import statistics
+import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -25,24 +29,38 @@ from benchmarks._timing import interleaved, linear_fit, per_unit, print_machine
 from mdc_env.obstacles import Sphere
 
 
-def _case(steps: int, **env_kwargs):
+def _case(steps: int, **env_kwargs) -> tuple[Callable[[], float], list[float]]:
+    """A timing case and the list it appends the physics share (backend ``step`` seconds per step) to."""
     env = mdc_env.parallel_env(max_cycles=10**9, terminate_on_success=False, **env_kwargs)
     n = env.arm.num_modules
     t = np.arange(steps)[:, None, None] * 0.1
     rates = 0.5 * np.sin(0.7 * t + np.arange(2 * n).reshape(1, n, 2))
     actions = [{f"module_{i}": rates[s, i] for i in range(n)} for s in range(steps)]
+    physics: list[float] = []
+    spent = [0.0]
+    backend_step = env._sim.step
+
+    def timed_step(*args, **kwargs):
+        start = time.perf_counter()
+        backend_step(*args, **kwargs)
+        spent[0] += time.perf_counter() - start
+
+    env._sim.step = timed_step  # the physics part of the env step, timed inside the same run
 
     def run() -> float:
         env.reset(seed=0)
+        spent[0] = 0.0
 
         def work() -> int:
             for act in actions:
                 env.step(act)
             return steps
 
-        return per_unit(work)
+        seconds = per_unit(work)
+        physics.append(spent[0] / steps)
+        return seconds
 
-    return run
+    return run, physics
 
 
 def _ring(count: int, radius: float = 0.8) -> list[Sphere]:
@@ -55,14 +73,16 @@ def _ring(count: int, radius: float = 0.8) -> list[Sphere]:
     ]
 
 
-def _sweep(title: str, unit: str, values: list[int], cases: dict[int, object], rounds: int) -> None:
-    figures = interleaved({str(v): cases[v] for v in values}, rounds=rounds)
+def _sweep(title: str, unit: str, values: list[int], cases: dict, rounds: int) -> None:
+    figures = interleaved({str(v): cases[v][0] for v in values}, rounds=rounds)
     us = [figures[str(v)] * 1e6 for v in values]
+    physics = [statistics.median(cases[v][1]) * 1e6 for v in values]
     slope, intercept, r2 = linear_fit([float(v) for v in values], us)
     print(f"\n{title}")
     print(f"| {unit} | " + " | ".join(str(v) for v in values) + " |")
     print("|---|" + "---|" * len(values))
     print("| µs per step | " + " | ".join(f"{u:.0f}" for u in us) + " |")
+    print("| of which physics | " + " | ".join(f"{u:.0f}" for u in physics) + " |")
     print(f"linear fit: {slope:.1f} µs per {unit[:-1]} + {intercept:.0f} µs, r² = {r2:.3f}")
     positive = [(v, u) for v, u in zip(values, us, strict=True) if v > 0]
     if len(positive) >= 2:
