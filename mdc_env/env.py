@@ -471,7 +471,11 @@ class ModularArmEnv(ParallelEnv):
     def _read(self) -> core.Readings:
         angles, velocities = self._sim.joint_state()
         contacts = self._sim.contacts()
-        return core.read(angles[None], velocities[None], contacts[None], self._goal, self._constants, self._obstacles)
+        # A backend that already has the geometry at these angles (the kinematic one) offers it as ``pose``.
+        pose = getattr(self._sim, "pose", None)
+        return core.read(
+            angles[None], velocities[None], contacts[None], self._goal, self._constants, self._obstacles, pose
+        )
 
     def _observation_matrix(self) -> np.ndarray:
         r = self._readings

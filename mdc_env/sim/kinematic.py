@@ -172,7 +172,11 @@ class KinematicSim:
     """
 
     def __init__(
-        self, control_dt: float = 0.1, physics_dt: float | None = None, solver_iterations: int | None = None, gui=False
+        self,
+        control_dt: float = 0.1,
+        physics_dt: float | None = None,
+        solver_iterations: int | None = None,
+        gui: bool = False,
     ) -> None:
         if gui:
             raise ValueError("the kinematic backend has no GUI; use render_mode='rgb_array'")
@@ -202,6 +206,16 @@ class KinematicSim:
 
     def contacts(self) -> np.ndarray:
         return self._require().contacts()[0]
+
+    @property
+    def pose(self) -> Geometry:
+        """Frames and link ↔ obstacle geometry at the current joint angles (batch of one).
+
+        Optional backend attribute: :meth:`ModularArmEnv._read` passes it to
+        :func:`mdc_env.core.read` so the geometry this backend already computed for its
+        contacts is not computed again.
+        """
+        return self._require().pose
 
     def render(self, width: int, height: int, target: np.ndarray, distance: float) -> np.ndarray:
         """A matplotlib 3-D line drawing of the arm and the obstacles (no physics engine involved)."""
