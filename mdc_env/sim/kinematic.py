@@ -137,8 +137,11 @@ class KinematicBatch:
             if not active.size:
                 break
             lo, hi, g_lo, g_hi = low[active], high[active], low_gap[active], high_gap[active]
-            # Secant point, kept inside the inner 98 % of the bracket so the bracket always shrinks.
-            alpha = lo + (hi - lo) * np.minimum(np.maximum(g_lo / (g_lo - g_hi), 0.01), 0.99)
+            # Secant point aimed inside the accepted window (gap CONTACT_MARGIN / 10, not 0,
+            # so one evaluation usually lands inside it), kept inside the inner 98 % of the bracket
+            # so the bracket always shrinks.
+            fraction = (g_lo - 0.1 * CONTACT_MARGIN) / (g_lo - g_hi)
+            alpha = lo + (hi - lo) * np.minimum(np.maximum(fraction, 0.01), 0.99)
             subset = obstacles if active.size == rows.size else obstacles.take(active)
             pose = geometry(start[active] + alpha[:, None, None] * delta[active], self.constants, subset)
             gap = (pose.axis_distance - radii).min(axis=(1, 2))
