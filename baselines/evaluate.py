@@ -37,6 +37,7 @@ from baselines.plotting import Trajectory, plot_angles, plot_end_effector, plot_
 from baselines.reference import DLSController, RandomPolicy, ZeroPolicy
 from mdc_env.env import OBS_DIM, ModularArmEnv
 from mdc_env.scenarios import SCENARIOS
+from mdc_env.sim import BACKENDS
 
 __all__ = [
     "EpisodeResult",
@@ -495,6 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0, help="episode k uses reset seed seed + k")
     parser.add_argument("--max-cycles", type=int, default=None, help="override the scenario's episode length")
+    parser.add_argument("--backend", choices=BACKENDS, default="pybullet", help="physics backend of the env")
     parser.add_argument("--json", type=Path, help="per-episode rows and the summary as JSON")
     parser.add_argument("--csv", type=Path, help="per-episode rows as CSV")
     parser.add_argument("--plots", "--out", dest="plots", type=Path, help="directory for the figures (first episode)")
@@ -515,7 +517,9 @@ def evaluate_command(argv: Sequence[str] | None = None, out: Callable[[str], Non
     config = _mdc_config(args)
     policy = make_policy(args.policy, config)
     label = mdc_label(config) if args.policy == "mdc" else getattr(policy, "name", args.policy)
-    env_kwargs = {"max_cycles": args.max_cycles} if args.max_cycles else {}
+    env_kwargs: dict[str, Any] = {"backend": args.backend}
+    if args.max_cycles:
+        env_kwargs["max_cycles"] = args.max_cycles
     want_picture = args.plots is not None or (args.episodes == 1 and not args.no_picture) or args.picture
     results = run_episodes(
         policy,
@@ -545,7 +549,7 @@ def evaluate_command(argv: Sequence[str] | None = None, out: Callable[[str], Non
         path, count = record_video(policy, args.scenario, args.seed, args.video, args.frame_every, env_kwargs)
         out(f"wrote {path} ({count} frames)")
     meta = {"command": "mdc-eval " + " ".join(argv if argv is not None else sys.argv[1:]), "policy": label}
-    meta.update(scenario=args.scenario, episodes=args.episodes, seed=args.seed)
+    meta.update(scenario=args.scenario, episodes=args.episodes, seed=args.seed, backend=args.backend)
     if args.json is not None:
         out(f"wrote {write_json(args.json, meta, results)}")
     if args.csv is not None:

@@ -172,6 +172,13 @@ def test_a_centralized_sac_is_fed_the_global_state(tmp_path, make_env):
         np.testing.assert_allclose(actions[agent], expected[k], rtol=1e-5)
 
 
+def test_cli_runs_on_the_kinematic_backend_too(tmp_path):
+    args = ["--scenario", "paper_long_third_link", "--backend", "kinematic", "--json", str(tmp_path / "k.json")]
+    results = evaluate_command(args + ["--no-picture"], out=lambda _: None)
+    assert results[0].success
+    assert json.loads((tmp_path / "k.json").read_text())["meta"]["backend"] == "kinematic"
+
+
 def test_unknown_policy_names_are_rejected():
     with pytest.raises(SystemExit, match="--policy"):
         evaluate_command(["--policy", "telepathy"])
