@@ -102,10 +102,51 @@ def bare_case(physics_dt: float, actions):
     return run
 
 
+def profile(actions, steps: int = 300) -> None:
+    """Where an env step's time goes: cProfile over ``steps`` steps at the defaults, as shares of the step."""
+    import cProfile
+    import pstats
+
+    env = _env(0.01)
+    env.reset(seed=0)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    done = 0
+    while done < steps:
+        for act in actions:
+            env.step(act)
+        done += len(actions)
+    profiler.disable()
+    stats = pstats.Stats(profiler).stats  # {(file, line, name): (cc, nc, tt, ct, callers)}
+    total = sum(tt for _, _, tt, _, _ in stats.values())
+    calls = sum(nc for _, nc, _, _, _ in stats.values())
+
+    def share(file_part: str, name: str) -> float:
+        return sum(ct for (f, _, n), (_, _, _, ct, _) in stats.items() if file_part in f and n == name) / total
+
+    parts = [
+        ("physics (backend step: motor command + substeps)", "sim/pybullet.py", "step"),
+        ("PyBullet joint state read", "sim/pybullet.py", "joint_state"),
+        ("PyBullet contact read", "sim/pybullet.py", "contacts"),
+        ("readings: kinematics, capsule distances, proximity (core.read)", "mdc_env/core.py", "read"),
+        ("observations", "mdc_env/env.py", "_observations"),
+        ("actuator limits", "mdc_env/actuators.py", "limit_velocity"),
+        ("infos", "mdc_env/env.py", "_infos"),
+        ("reward terms", "mdc_env/core.py", "reward_terms"),
+        ("action parsing", "mdc_env/env.py", "_parse_actions"),
+    ]
+    print(f"\ncProfile of {done} env steps at the defaults: {calls / done:.0f} function calls per step")
+    print("| part of env.step | share |")
+    print("|---|---|")
+    for label, file_part, name in parts:
+        print(f"| {label} | {share(file_part, name) * 100:.0f} % |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100, help="control steps per timed block")
     parser.add_argument("--rounds", type=int, default=7, help="interleaved timing rounds (median kept)")
+    parser.add_argument("--profile", action="store_true", help="also print where an env step's time goes")
     args = parser.parse_args()
     print_machine()
     actions = _actions(args.steps)
@@ -119,6 +160,8 @@ def main() -> None:
         bare, ours = figures["bare"] * 1e6, figures["env"] * 1e6
         substeps = round(0.1 / physics_dt)
         print(f"| {physics_dt:g} | {substeps} | {bare:.0f} | {ours:.0f} | {ours / bare:.2f}× | {ours - bare:.0f} µs |")
+    if args.profile:
+        profile(actions)
 
 
 if __name__ == "__main__":
