@@ -23,6 +23,10 @@ class SimBackend(Protocol):
     #: control period (s): one :meth:`step` advances the world by this much
     control_dt: float
 
+    # Optional: a backend that computes the arm's geometry itself (the kinematic one) may
+    # expose it as ``pose`` (a :class:`mdc_env.core.Geometry` at the current joint angles)
+    # so the env does not compute it twice; the env reads it with ``getattr(sim, "pose", None)``.
+
     def build(self, arm: ArmSpec, obstacles: Sequence[Obstacle]) -> None:
         """(Re)create the world from scratch: the arm and the obstacles, nothing else."""
 
