@@ -71,8 +71,7 @@ VELOCITY_TOLERANCE = 1e-5
 ACCELERATION_TOLERANCE = 1e-3
 #: Largest link-into-obstacle penetration (m) the soak accepts; the measured worst is in docs/reliability.md.
 PENETRATION_BOUND = 0.020
-#: Clearance (m) under which a step counts as "at an obstacle": contacts during the 10 physics substeps of a
-#: step are not all visible at its end, so a margin of half a centimetre is counted as touching.
+#: Clearance (m) under which a step counts as "at an obstacle" (besides reported contacts and the sweep bound).
 CONTACT_CLEARANCE = 0.005
 #: Torque margin over :func:`required_torque` given to soak arms whose default torque is lower.
 TORQUE_MARGIN = 1.5
@@ -261,6 +260,18 @@ def check_step(
     has_obstacles = bool(env.episode.obstacles)
     if set(obs) != set(agents) or set(infos) != set(agents):
         stats.violation(where, "observations/infos do not cover every agent")
+        return previous or {}
+    q = _joint_matrix(obs, agents, "joint_angles")
+    v = _joint_matrix(obs, agents, "joint_velocities")
+    healthy = _joint_matrix(obs, agents, "healthy")[:, 0] > 0.5
+    clearance = infos[agents[0]]["min_clearance"]
+    # PyBullet reports the contacts of a step's last physics substep only: a link may touch an obstacle
+    # mid-step and be clear again at its end, so the clearance is taken along the whole step's path.
+    path_clearance = clearance
+    if has_obstacles and previous is not None:
+        path_clearance = min(clearance, _path_clearance(env, previous["q"], q))
+    at_obstacle = infos[agents[0]]["collisions"] > 0 or (has_obstacles and path_clearance < CONTACT_CLEARANCE)
+    touched = at_obstacle or (previous is not None and bool(previous["touched"]))
     for agent in agents:
         o = obs[agent]
         if o.dtype != np.float32 or o.shape != space.shape:
@@ -272,7 +283,7 @@ def check_step(
             # Known open problem (docs/reliability.md): a ±180° joint back-driven by a contact past ±π
             # leaves the joint_angles bounds; counted, not hidden, and only after a contact.
             angles_only = set(outside.tolist()) <= set(range(OBS["joint_angles"].start, OBS["joint_angles"].stop))
-            if angles_only and previous is not None and bool(previous["touched"]):
+            if angles_only and touched:
                 stats.contact_space_exits += 1
             else:
                 stats.violation(where, f"{agent} observation outside its space at {outside.tolist()}: {o.tolist()}")
@@ -293,20 +304,14 @@ def check_step(
         if abs(sum(terms.values()) - values[0]) > 1e-9 * max(1.0, abs(values[0])):
             stats.violation(where, f"reward {values[0]} is not the sum of its terms {terms}")
 
-    q = _joint_matrix(obs, agents, "joint_angles")
-    v = _joint_matrix(obs, agents, "joint_velocities")
-    healthy = _joint_matrix(obs, agents, "healthy")[:, 0] > 0.5
-    clearance = infos[agents[0]]["min_clearance"]
     penetration = max(0.0, -clearance) if has_obstacles else 0.0
     if penetration > stats.max_penetration:
         stats.max_penetration, stats.penetration_where = penetration, where
     if penetration > PENETRATION_BOUND:
         stats.violation(where, f"penetration {penetration * 1000:.2f} mm > {PENETRATION_BOUND * 1000} mm")
-    at_obstacle = infos[agents[0]]["collisions"] > 0 or (has_obstacles and clearance < CONTACT_CLEARANCE)
-    touched = at_obstacle or (previous is not None and bool(previous["touched"]))
     if rewards is not None and at_obstacle:
         stats.contact_steps += 1
-    current = {"v": v, "healthy": healthy, "touched": np.array(touched)}
+    current = {"q": q, "v": v, "healthy": healthy, "touched": np.array(touched)}
     if touched:
         # Once a link has touched an obstacle the motors may be back-driven (see the module docstring):
         # measured, not enforced.
@@ -314,6 +319,33 @@ def check_step(
         return current
     check_limits(stats, where, q, v, previous, env.control_dt, limits)
     return current
+
+
+def _largest_displacement(delta: np.ndarray, lengths: np.ndarray) -> float:
+    """Bound (m) on how far any point of the arm moves when its joints turn by ``delta`` ``(..., N, 2)`` rad.
+
+    A turn of module ``i``'s joints moves a point by at most ``|Δθ|`` times its distance from the joint,
+    at most the length of the chain from module ``i`` to the end effector.
+    """
+    chain = np.cumsum(lengths[::-1])[::-1]
+    return float(np.max(np.sum(np.abs(delta).sum(axis=-1) * chain, axis=-1)))
+
+
+def _path_clearance(env: ModularArmEnv, start: np.ndarray, end: np.ndarray, samples: int = 10) -> float:
+    """Lower bound (m) on the arm–obstacle clearance while the joints move linearly from ``start`` to ``end``.
+
+    In free motion a step turns every joint at a constant rate, so the poses of its physics substeps lie
+    on this line; the clearance is evaluated at ``samples + 1`` of them and lowered by the farthest any
+    point can move between two samples.
+    """
+    t = np.linspace(0.0, 1.0, samples + 1)[:, None, None]
+    angles = start + t * (end - start)
+    arm = env.arm
+    rot, origins, _ = forward_kinematics(angles, arm.lengths, arm.base_rotation, np.array(arm.base_position))
+    tips = origins + rot[..., :, 2] * arm.lengths[:, None]
+    gaps = link_obstacle_geometry(origins, tips, obstacle_arrays(env.episode.obstacles))[0]
+    gaps = gaps - arm.column("radius")[:, None]
+    return float(gaps.min()) - _largest_displacement((end - start) / samples, arm.lengths)
 
 
 def _excess(value: np.ndarray, limit: np.ndarray) -> float:
