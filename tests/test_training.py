@@ -192,6 +192,10 @@ def test_hyperparameters_merge_default_scenario_and_overrides(tmp_path):
     assert kwargs["policy_kwargs"]["activation_fn"] is torch.nn.Tanh
     assert kwargs["policy_kwargs"]["features_extractor_class"] is ErrorFeaturesExtractor
     assert kwargs["learning_rate"](0.5) == pytest.approx(5e-4)
+    # YAML 1.1 reads 1e-3 as a string; it still arrives as a number.
+    assert train_mod.load_hyperparams(path, "x", train_mod.parse_assignments(["learning_rate=1e-3"]))[
+        "learning_rate"
+    ] == pytest.approx(1e-3)
     assert train_mod.load_hyperparams(path, "random_reach")["n_steps"] == 64
     with pytest.raises(ValueError, match="activation_fn"):
         train_mod.algo_kwargs({"policy_kwargs": {"activation_fn": "sigmoid"}})

@@ -105,6 +105,20 @@ def _merge(base: dict[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+
+
+def _numbers(value: Any) -> Any:
+    """YAML 1.1 reads ``1e-3`` (no dot) as a string; turn such strings into floats, recursively."""
+    if isinstance(value, str) and _NUMBER.fullmatch(value):
+        return float(value)
+    if isinstance(value, Mapping):
+        return {k: _numbers(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_numbers(v) for v in value]
+    return value
+
+
 def load_hyperparams(path: Path, scenario: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The ``default`` block of ``path``, then the ``scenario`` block, then ``overrides``."""
     with open(path) as f:
@@ -113,7 +127,7 @@ def load_hyperparams(path: Path, scenario: str, overrides: Mapping[str, Any] | N
         raise ValueError(f"{path} has no 'default' block")
     params = _merge({}, blocks["default"])
     params = _merge(params, blocks.get(scenario) or {})
-    return _merge(params, overrides or {})
+    return _numbers(_merge(params, overrides or {}))
 
 
 def parse_assignments(items: Sequence[str]) -> dict[str, Any]:
