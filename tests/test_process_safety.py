@@ -64,15 +64,17 @@ def test_copy_before_reset_is_unbuilt_and_resets_on_its_own_client(make_env, cop
     clone.close()
 
 
+@pytest.mark.parametrize("backend", ["pybullet", "kinematic"])
 @pytest.mark.parametrize("copier", [copy.deepcopy, lambda e: pickle.loads(pickle.dumps(e))], ids=["deepcopy", "pickle"])
-def test_copy_after_reset_continues_the_same_episode_bitwise_on_its_own_client(make_env, copier):
-    env = make_env(scenario="paper_two_bars", terminate_on_success=False)
+def test_copy_after_reset_continues_the_same_episode_bitwise_on_its_own_client(make_env, copier, backend):
+    env = make_env(scenario="paper_two_bars", terminate_on_success=False, backend=backend)
     env.reset(seed=3)
     _run(env, 15, seed=1)
     clone = copier(env)
     try:
         assert clone.time == env.time and clone.agents == env.agents
-        assert _client_id(clone) != _client_id(env)
+        if backend == "pybullet":
+            assert _client_id(clone) != _client_id(env)
         np.testing.assert_array_equal(clone.state(), env.state())
         assert _same_observations(_run(env, 60, seed=2), _run(clone, 60, seed=2))
     finally:
