@@ -267,3 +267,14 @@ def test_ship_copies_the_model_with_a_card_read_from_the_run(tmp_path):
     assert card["wall_seconds"] > 0
     assert card["eval_at_these_timesteps"]["timesteps"] == 768.0
     assert "mdc_success_rate" in card["eval_at_these_timesteps"]
+
+
+def test_runs_table_lists_each_runs_overrides_and_evaluation(tmp_path):
+    from training.runs_table import overrides_of, table
+
+    _run(tmp_path, "--timesteps", "800", *TINY)
+    text = table(tmp_path / "ppo")
+    row = text.splitlines()[2]
+    assert row.startswith("| random_reach_1 | `--arms 2 max_cycles=16 n_steps=32")
+    assert "| 1152 |" in row and "| 2 |" in row
+    assert overrides_of("mdc-train --seed 1 --params a=1 b=2 --no-progress") == "a=1 b=2"
