@@ -278,3 +278,23 @@ def test_runs_table_lists_each_runs_overrides_and_evaluation(tmp_path):
     assert row.startswith("| random_reach_1 | `--arms 2 max_cycles=16 n_steps=32")
     assert "| 1152 |" in row and "| 2 |" in row
     assert overrides_of("mdc-train --seed 1 --params a=1 b=2 --no-progress") == "a=1 b=2"
+
+
+def test_paired_comparison_counts_failures_as_never():
+    from types import SimpleNamespace
+
+    from training.compare import paired_summary
+
+    def results(times):
+        return [
+            SimpleNamespace(seed=k, time_to_goal_s=t, final_distance_mm=5.0, contacts=0) for k, t in enumerate(times)
+        ]
+
+    ours, theirs = results([1.0, 2.0, None]), results([1.5, None, None])
+    s = paired_summary(ours, theirs)
+    assert s["success_rate"] == pytest.approx(2 / 3)
+    assert s["median_time_to_goal_s"] == 1.5 and s["median_time_all_episodes_s"] == 2.0
+    assert s["episodes_faster_than_other"] == 2
+    assert paired_summary(theirs, ours)["median_time_all_episodes_s"] is None  # more than half never arrive
+    with pytest.raises(ValueError, match="same seeds"):
+        paired_summary(ours, theirs[:2])
