@@ -194,3 +194,26 @@ def test_arm_stops_at_a_bar_and_contacts_are_counted(make_env):
             assert infos["module_0"]["reward_terms"]["collision"] < 0
     assert max(collisions) >= 1
     assert min(clearances) > -0.01  # the bar stops the arm: no tunnelling
+
+
+def test_joint_angle_pushed_past_pi_is_observed_wrapped_inside_the_space(make_env):
+    # Contacts can back-drive a ±180° joint past ±π; the observation shows the same orientation wrapped.
+    env = make_env(scenario="random_reach")
+    env.reset(seed=0)
+    q = np.zeros((6, 2))
+    q[2, 1] = math.pi + 0.2
+    q[4, 0] = -math.pi - 0.3
+    env._sim.set_joint_state(q, np.zeros((6, 2)))
+    env._readings = env._read()
+    obs = env._observations()
+    space = env.observation_space("module_2")
+    assert all(space.contains(o) for o in obs.values())
+    assert obs["module_2"][OBS["joint_angles"]][1] == pytest.approx(-math.pi + 0.2, abs=1e-6)
+    assert obs["module_4"][OBS["joint_angles"]][0] == pytest.approx(math.pi - 0.3, abs=1e-6)
+    assert obs["module_0"][OBS["joint_angles"]][1] == 0.0
+    # A joint exactly at its ±π limit is not flipped to the other end.
+    q = np.zeros((6, 2))
+    q[1, 0] = math.pi
+    env._sim.set_joint_state(q, np.zeros((6, 2)))
+    env._readings = env._read()
+    assert env._observations()["module_1"][OBS["joint_angles"]][0] == pytest.approx(math.pi)

@@ -106,6 +106,7 @@ class PyBulletSim:
         self._num_modules = 0
         self._joints: list[int] = []
         self._torques: list[float] = []
+        self._touching: set[tuple[int, int]] = set()
 
     # -- lifecycle ------------------------------------------------------------------
     def __getstate__(self) -> dict:
@@ -164,6 +165,7 @@ class PyBulletSim:
         # Joint order (θx, θy) per module: PyBullet joint 2i is about y, 2i + 1 about x.
         self._joints = [j for i in range(n) for j in (2 * i + 1, 2 * i)]
         self._torques = [m.max_torque for m in arm.modules for _ in range(2)]
+        self._touching = set()
         # Disable the default velocity motors so only our commands act.
         p.setJointMotorControlArray(
             self._arm_id, self._joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 2 * n, forces=self._torques
@@ -260,6 +262,7 @@ class PyBulletSim:
         p.resetJointStatesMultiDof(
             self._arm_id, self._joints, targetValues=[[x] for x in q], targetVelocities=[[x] for x in v]
         )
+        self._touching = set()
 
     def step(self, velocities: np.ndarray, locked: np.ndarray) -> None:
         p = self._require()
@@ -270,8 +273,14 @@ class PyBulletSim:
             targetVelocities=np.asarray(velocities, dtype=float).reshape(-1).tolist(),
             forces=self._torques,
         )
+        # Contacts are collected after every substep: PyBullet reports only the current
+        # ones, and a link can touch and leave an obstacle within one control step.
+        touching: set[tuple[int, int]] = set()
         for _ in range(self.substeps):
             p.stepSimulation()
+            if self._obstacle_ids:
+                touching.update(self._touching_pairs(p))
+        self._touching = touching
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         p = self._require()
@@ -280,15 +289,19 @@ class PyBulletSim:
         v = np.array([s[1] for s in states]).reshape(self._num_modules, 2)
         return q, v
 
+    def _touching_pairs(self, p: BulletClient) -> set[tuple[int, int]]:
+        """(module, obstacle body) pairs in contact now."""
+        return {
+            (point[3] // 2, point[2])
+            for point in p.getContactPoints(bodyA=self._arm_id)
+            if point[2] != self._arm_id and point[3] >= 0
+        }
+
     def contacts(self) -> np.ndarray:
-        p = self._require()
-        touching: set[tuple[int, int]] = set()
-        for point in p.getContactPoints(bodyA=self._arm_id):
-            link, other = point[3], point[2]
-            if other != self._arm_id and link >= 0:
-                touching.add((link // 2, other))
+        """``(N,)`` obstacles each module touched at any physics substep of the last step."""
+        self._require()
         counts = np.zeros(self._num_modules, dtype=np.int64)
-        for module, _ in touching:
+        for module, _ in self._touching:
             counts[module] += 1
         return counts
 
