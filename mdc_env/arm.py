@@ -184,6 +184,20 @@ class ArmSpec:
         """Base frame rotation matrix (3×3), a read-only copy."""
         return self._base_rotation.copy()
 
+    def holding_torques(self, gravity: float = 9.81) -> np.ndarray:
+        """``(N,)`` torque (N·m) each module's joints need to hold the arm stretched horizontally.
+
+        Gravity on every module from this one to the end effector, each mass at its link's
+        centre: the static worst case over poses (motion needs more).
+        """
+        lengths = self.lengths
+        masses = self.column("mass")
+        need = np.empty(self.num_modules)
+        for i in range(self.num_modules):
+            lever = np.cumsum(lengths[i:]) - lengths[i:] / 2  # joint i to the centre of each later link
+            need[i] = gravity * float(np.sum(masses[i:] * lever))
+        return need
+
     def column(self, name: str) -> np.ndarray:
         """One field of every module as an array, e.g. ``arm.column("max_velocity")``."""
         return np.array([getattr(m, name) for m in self.modules], dtype=float)

@@ -236,6 +236,8 @@ class ModularArmEnv(ParallelEnv):
             gui=render_mode == "human",
         )
         self.control_dt = float(control_dt)
+        if backend == "pybullet":
+            self._warn_if_too_weak(self.scenario.arm)
 
         arm = self.scenario.arm
         self.possible_agents = [f"module_{i}" for i in range(arm.num_modules)]
@@ -280,6 +282,18 @@ class ModularArmEnv(ParallelEnv):
                 raise ValueError(f"reward_weights[{key!r}] must be a finite number, got {value!r}")
             merged[key] = float(value)
         return merged
+
+    @staticmethod
+    def _warn_if_too_weak(arm: ArmSpec) -> None:
+        need = arm.holding_torques()
+        weak = [i for i, m in enumerate(arm.modules) if m.max_torque < need[i]]
+        if weak:
+            i = weak[0]
+            gymnasium.logger.warn(
+                f"module {i}'s max_torque {arm.modules[i].max_torque:.0f} N·m is below the {need[i]:.0f} N·m needed to "
+                f"hold this arm outstretched against gravity ({len(weak)} module(s) affected): it will sag and "
+                "miss its commanded motion; raise ModuleSpec.max_torque"
+            )
 
     def _set_arm_constants(self, arm: ArmSpec) -> None:
         self._arm = arm

@@ -92,3 +92,12 @@ def test_module_spec_is_frozen():
     with pytest.raises(AttributeError):
         SIMULATION_MODULE.length = 1.0  # type: ignore[misc]
     assert isinstance(SIMULATION_MODULE, ModuleSpec)
+
+
+def test_holding_torques_are_gravity_moments_of_the_outstretched_arm():
+    arm = ArmSpec(
+        modules=(SIMULATION_MODULE.with_changes(length=0.2, mass=1.0), SIMULATION_MODULE.with_changes(mass=2.0))
+    )
+    g = 9.81
+    # Joint 0 carries 1 kg at 0.1 m and 2 kg at 0.25 m; joint 1 carries 2 kg at 0.05 m.
+    np.testing.assert_allclose(arm.holding_torques(g), [g * (0.1 + 2 * 0.25), g * 2 * 0.05])

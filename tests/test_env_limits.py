@@ -217,3 +217,18 @@ def test_joint_angle_pushed_past_pi_is_observed_wrapped_inside_the_space(make_en
     env._sim.set_joint_state(q, np.zeros((6, 2)))
     env._readings = env._read()
     assert env._observations()["module_1"][OBS["joint_angles"]][0] == pytest.approx(math.pi)
+
+
+def test_env_warns_when_motors_cannot_hold_the_arm():
+    import mdc_env
+
+    heavy = (SIMULATION_MODULE.with_changes(length=0.4, mass=1.05),) * 16
+    with pytest.warns(UserWarning, match="module 0's max_torque 200 N·m is below the 527 N·m"):
+        mdc_env.parallel_env(scenario="random_reach", modules=heavy).close()
+    strong = tuple(m.with_changes(max_torque=600.0) for m in heavy)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mdc_env.parallel_env(scenario="random_reach", modules=strong).close()
+        mdc_env.parallel_env(scenario="random_reach", modules=heavy, backend="kinematic").close()  # no gravity there
