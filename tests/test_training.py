@@ -21,6 +21,8 @@ from training.features import ErrorFeaturesExtractor, error_features, with_error
 
 # A few thousand module-samples on 2 short-episode arms: seconds, not minutes.
 TINY = [
+    "--vec",
+    "arms",
     "--arms",
     "2",
     "--eval-episodes",
@@ -248,7 +250,7 @@ def test_summary_counts_time_to_goal_over_successes_only():
 
 def test_batched_kinematic_vec_env_trains_through_the_cli(tmp_path):
     pytest.importorskip("mdc_env.vector")
-    _run(tmp_path, "--vec", "batched", "--timesteps", "1000", *TINY)
+    _run(tmp_path, "--timesteps", "1000", *TINY, "--vec", "batched")
     run = tmp_path / "ppo" / "random_reach_1"
     assert yaml.safe_load((run / "config.yml").read_text())["hyperparams"]["vec"] == "batched"
     assert json.loads((run / "summary.json").read_text())["num_timesteps"] == 1152
@@ -275,7 +277,7 @@ def test_runs_table_lists_each_runs_overrides_and_evaluation(tmp_path):
     _run(tmp_path, "--timesteps", "800", *TINY)
     text = table(tmp_path / "ppo")
     row = text.splitlines()[2]
-    assert row.startswith("| random_reach_1 | `--arms 2 max_cycles=16 n_steps=32")
+    assert row.startswith("| random_reach_1 | `--vec arms --arms 2 max_cycles=16 n_steps=32")
     assert "| 1152 |" in row and "| 2 |" in row
     assert overrides_of("mdc-train --seed 1 --params a=1 b=2 --no-progress") == "a=1 b=2"
 

@@ -1,25 +1,34 @@
-# PPO with one policy shared by every module (training.bridge.ModuleVecEnv).
+# PPO with one policy shared by every module.
 # Blocks: `default`, then the scenario's block on top (rl-baselines3-zoo style).
 # Timesteps are module-samples: one step of a 6-module arm is 6 timesteps.
-# Bridge keys: n_arms (arms in the VecEnv), n_workers (subprocesses, 0 = in-process),
+#
+# Bridge keys: vec (batched: mdc_env.vector on the numpy-batched kinematic backend, fast;
+# arms: training.bridge.ModuleVecEnv over ParallelEnvs, any backend, e.g. PyBullet: use
+# `--vec arms --arms 8`), n_arms, n_workers (subprocesses for vec=arms, 0 = in-process),
 # features (error: unit error direction + log distance inside the policy; none: raw observation),
-# env_kwargs (mdc_env.parallel_env keyword arguments), eval_env_kwargs (overrides for evaluation).
-# Everything else is a stable_baselines3.PPO argument.
+# env_kwargs (mdc_env.parallel_env keyword arguments), eval_env_kwargs (overrides for evaluation,
+# which runs on PyBullet unless backend says otherwise), step_penalty (reward units subtracted
+# per control step, training only). Everything else is a stable_baselines3.PPO argument.
+#
+# The default block is the configuration chosen on random_reach by the runs listed in
+# docs/training.md ("How the shipped policy was chosen"), evaluated on seeds 1000000..1000049.
 default:
   policy: MlpPolicy
-  n_timesteps: 2.0e+6
-  n_arms: 8
+  n_timesteps: 8.0e+6
+  vec: batched
+  n_arms: 128
   n_workers: 0
   features: error
   env_kwargs: {}
-  eval_freq: 200000
-  eval_episodes: 20
+  step_penalty: 0.05
+  eval_freq: 2000000
+  eval_episodes: 50
   eval_seed: 1000000
-  save_freq: 500000
-  n_steps: 128
-  batch_size: 1024
-  n_epochs: 10
-  gamma: 0.98
+  save_freq: 2000000
+  n_steps: 64
+  batch_size: 8192
+  n_epochs: 8
+  gamma: 0.95
   gae_lambda: 0.95
   learning_rate: 3.0e-4
   clip_range: 0.2
@@ -29,15 +38,14 @@ default:
   policy_kwargs:
     net_arch: {pi: [64, 64], vf: [64, 64]}
     activation_fn: tanh
-    log_std_init: -0.5
+    # A small initial action noise: with std 0.6 (log_std -0.5) the deterministic policy kept
+    # oscillating around the goal (stochastic evaluation 100 % success, deterministic 89 %).
+    log_std_init: -1.5
 
 random_reach: {}
 
 random_obstacles:
-  n_timesteps: 5.0e+6
-
-paper_reach:
-  n_timesteps: 1.0e+6
+  n_timesteps: 2.0e+7
 
 paper_two_bars:
-  n_timesteps: 2.0e+6
+  n_timesteps: 2.0e+7
