@@ -96,12 +96,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=2_000_000)
     parser.add_argument("--backend", default=None, help="env backend (default: the env's, PyBullet)")
+    parser.add_argument(
+        "--env-kwargs", nargs="+", default=[], metavar="KEY=VALUE", help="env overrides, e.g. num_modules=8"
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
-    result = compare(
-        args.policy, args.scenario, args.episodes, args.seed, {"backend": args.backend} if args.backend else None
-    )
-    print(f"{args.scenario}, seeds {args.seed}..{args.seed + args.episodes - 1}")
+    from training.train import parse_assignments
+
+    env_kwargs = parse_assignments(args.env_kwargs)
+    if args.backend:
+        env_kwargs["backend"] = args.backend
+    result = compare(args.policy, args.scenario, args.episodes, args.seed, env_kwargs or None)
+    print(f"{args.scenario} {env_kwargs or ''}, seeds {args.seed}..{args.seed + args.episodes - 1}")
     print(format_comparison(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
