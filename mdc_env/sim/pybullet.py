@@ -107,11 +107,12 @@ class PyBulletSim:
         self._joints: list[int] = []
         self._torques: list[float] = []
         self._touching: set[tuple[int, int]] = set()
+        self._cid = -1  # the client's id, for direct pybullet calls on the hot path
 
     # -- lifecycle ------------------------------------------------------------------
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        state.update(_client=None, _arm_id=-1, _obstacle_ids=[], _num_modules=0, _joints=[], _torques=[])
+        state.update(_client=None, _cid=-1, _arm_id=-1, _obstacle_ids=[], _num_modules=0, _joints=[], _torques=[])
         return state
 
     def _connect(self) -> BulletClient:
@@ -122,6 +123,7 @@ class PyBulletSim:
             mode = pybullet.GUI if self.gui else pybullet.DIRECT
             with _quiet_stdout():
                 self._client = BulletClient(connection_mode=mode)
+            self._cid = self._client._client
             if self.gui:
                 self._client.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
         return self._client
@@ -131,6 +133,7 @@ class PyBulletSim:
         return self._client is not None
 
     def close(self) -> None:
+        self._cid = -1
         # getattr: __del__ also runs on instances whose __init__ raised before the client existed.
         client, self._client = getattr(self, "_client", None), None
         if client is not None:
@@ -264,36 +267,40 @@ class PyBulletSim:
         )
         self._touching = set()
 
+    # The hot path calls pybullet directly with the client id: BulletClient's per-call
+    # attribute lookup costs about 1.4 µs, and a step makes a dozen or more calls.
     def step(self, velocities: np.ndarray, locked: np.ndarray) -> None:
-        p = self._require()
-        p.setJointMotorControlArray(
+        self._require()
+        cid = self._cid
+        pybullet.setJointMotorControlArray(
             self._arm_id,
             self._joints,
             pybullet.VELOCITY_CONTROL,
             targetVelocities=np.asarray(velocities, dtype=float).reshape(-1).tolist(),
             forces=self._torques,
+            physicsClientId=cid,
         )
         # Contacts are collected after every substep: PyBullet reports only the current
         # ones, and a link can touch and leave an obstacle within one control step.
         touching: set[tuple[int, int]] = set()
         for _ in range(self.substeps):
-            p.stepSimulation()
+            pybullet.stepSimulation(physicsClientId=cid)
             if self._obstacle_ids:
-                touching.update(self._touching_pairs(p))
+                touching.update(self._touching_pairs())
         self._touching = touching
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
-        p = self._require()
-        states = p.getJointStates(self._arm_id, self._joints)
+        self._require()
+        states = pybullet.getJointStates(self._arm_id, self._joints, physicsClientId=self._cid)
         q = np.array([s[0] for s in states]).reshape(self._num_modules, 2)
         v = np.array([s[1] for s in states]).reshape(self._num_modules, 2)
         return q, v
 
-    def _touching_pairs(self, p: BulletClient) -> set[tuple[int, int]]:
+    def _touching_pairs(self) -> set[tuple[int, int]]:
         """(module, obstacle body) pairs in contact now."""
         return {
             (point[3] // 2, point[2])
-            for point in p.getContactPoints(bodyA=self._arm_id)
+            for point in pybullet.getContactPoints(bodyA=self._arm_id, physicsClientId=self._cid)
             if point[2] != self._arm_id and point[3] >= 0
         }
 
