@@ -249,3 +249,16 @@ def test_render_gives_one_frame_per_arm(make_vec):
     frames = venv.get_images()
     assert [f.shape for f in frames] == [(48, 64, 3)] * 2
     assert venv.render(mode="rgb_array").shape == (96, 64, 3)  # SB3 tiles the arms' frames
+
+
+def test_concatenated_vec_envs_seed_each_part_at_its_offset(make_vec):
+    from training.mixed import ConcatVecEnv
+
+    actions = _actions(4, 10)
+    whole = _rollout(ConcatVecEnv([make_vec({**REACH, "num_modules": 4}), make_vec(REACH)]), 3, actions)
+    first = _rollout(make_vec({**REACH, "num_modules": 4}), 3, actions[:, :4])
+    second = _rollout(make_vec(REACH), 3 + 4, actions[:, 4:])
+    for k, item in enumerate(whole):
+        np.testing.assert_array_equal(item, np.concatenate([first[k], second[k]]))
+    with pytest.raises(ValueError, match="same observation"):
+        ConcatVecEnv([make_vec(REACH), make_vec(REACH, observation_fn=with_error_features)])

@@ -300,3 +300,27 @@ def test_paired_comparison_counts_failures_as_never():
     assert paired_summary(theirs, ours)["median_time_all_episodes_s"] is None  # more than half never arrive
     with pytest.raises(ValueError, match="same seeds"):
         paired_summary(ours, theirs[:2])
+
+
+@pytest.mark.parametrize("vec", ["arms", "batched"])
+def test_mixed_module_counts_train_one_policy(tmp_path, vec):
+    if vec == "batched":
+        pytest.importorskip("mdc_env.vector")
+    params = train_mod.load_hyperparams(
+        train_mod.hyperparams_path("ppo", "shared"),
+        "random_reach",
+        {"vec": vec, "n_arms": 1, "mixed_modules": [3, 5], "env_kwargs": {"max_cycles": 8}},
+    )
+    venv = train_mod.build_env("shared", "random_reach", params)
+    try:
+        assert venv.num_envs == 8
+        venv.seed(0)
+        obs = venv.reset()
+        hops = obs[:, mdc_env.OBS["hops_to_end_effector"]][:, 0]
+        np.testing.assert_array_equal(hops, [2, 1, 0, 4, 3, 2, 1, 0])
+        for _ in range(8):
+            _, rewards, dones, infos = venv.step(np.zeros((8, 2), np.float32))
+        assert dones.all() and all(info["TimeLimit.truncated"] for info in infos)
+        assert [("episode" in info) for info in infos] == [True, False, False, True, False, False, False, False]
+    finally:
+        venv.close()

@@ -52,6 +52,7 @@ from training.bridge import ModuleVecEnv, default_start_method
 from training.callbacks import ComparisonEvalCallback, TqdmProgressCallback, mdc_evaluator
 from training.evaluation import run_gym_episodes, run_module_episodes, shared_actor
 from training.features import ErrorFeaturesExtractor
+from training.mixed import ConcatVecEnv
 from training.wrappers import StepPenalty
 
 __all__ = ["ALGOS", "ENV_IDS", "build_env", "load_hyperparams", "main", "make_model", "train"]
@@ -83,6 +84,7 @@ RUN_KEYS = (
     "mdc_kwargs",
     "save_replay_buffer",
     "step_penalty",
+    "mixed_modules",
 )
 _ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU, "leaky_relu": torch.nn.LeakyReLU}
 _GYM_ONLY_KWARGS = ("reward_type",)  # GoalArmEnv arguments the parallel env (MDC) does not take
@@ -211,7 +213,16 @@ def _base_env(env: str, scenario: str, params: Mapping[str, Any]) -> VecEnv:
     start_method = params.get("start_method") or default_start_method()
     if env == "shared":
         arms = int(params.get("n_arms", 1))
-        if params.get("vec", "arms") == "batched":
+        mixed = params.get("mixed_modules")
+        batched = params.get("vec", "arms") == "batched"
+        if mixed:
+            # n_arms arms of every listed module count: one policy for several morphologies.
+            per_size = [{**kwargs, "num_modules": int(n)} for n in mixed]
+            if batched:
+                return ConcatVecEnv([_batched_vec_env(kw, arms) for kw in per_size])
+            per_arm = [kw for kw in per_size for _ in range(arms)]
+            return ModuleVecEnv(per_arm, num_workers=workers, start_method=start_method)
+        if batched:
             return _batched_vec_env(kwargs, arms)
         return ModuleVecEnv(kwargs, num_arms=arms, num_workers=workers, start_method=start_method)
     env_id = ENV_IDS[env]
