@@ -59,6 +59,10 @@ def test_verdict_says_plainly_when_the_policy_does_not_beat_mdc():
     better = {"success_rate": 0.95, "median_time_to_goal_s": 1.4, "mean_contacts": 0.0}
     assert "does not beat MDC" in report.verdict("p", worse, mdc) and "WORSE" in report.verdict("p", worse, mdc)
     assert "beats MDC" in report.verdict("p", better, mdc) and "not" not in report.verdict("p", better, mdc)
+    more_contacts = {**better, "mean_contacts": 5.0}
+    assert "does not beat MDC" in report.verdict("p", more_contacts, mdc) and "MORE" in report.verdict(
+        "p", more_contacts, mdc
+    )
 
 
 def test_tiny_report_writes_markdown_json_and_curves(tmp_path):
@@ -79,7 +83,7 @@ def test_tiny_report_writes_markdown_json_and_curves(tmp_path):
         assert all(row["episodes"] == 2 for row in block["rows"].values())
     for label in ("| MDC | 2 (2000000..2000001) |", "| ppo_shared_random_reach | 2 ", "| DLS | 2 ", "| random | 2 "):
         assert text.count(label) == len(families)
-    assert "backend **kinematic**" in text and "training_curves.png" in text
+    assert "backend **kinematic**" in text and "training_curves.png" in text and "## Summary" in text
 
 
 def test_episode_override_applies_to_every_family():

@@ -126,13 +126,13 @@ def default_families(episodes: int | None = None) -> list[Family]:
     for name in ("paper_reach", "paper_long_third_link", "paper_link_failure", "paper_two_bars"):
         # Deterministic start and goal: 10 seeds only tell the random policy's spread.
         families.append(Family(name, f"{name} (paper)", name, 10))
-    families.append(Family("blocking_bars", "blocking_bars", "blocking_bars", 50))
+    families.append(Family("blocking_bars", "blocking_bars", "blocking_bars", 100))
     families.append(
         Family(
             "random_failure",
             "random_reach, one random module fails at 0-5 s",
             "random_reach",
-            50,
+            100,
             env_class=RandomFailureEnv,
         )
     )
@@ -234,11 +234,16 @@ def verdict(label: str, ours: Mapping[str, Any], mdc: Mapping[str, Any]) -> str:
     c, mc = ours["mean_contacts"], mdc["mean_contacts"]
     if c > 0 or mc > 0:
         parts.append(f"contacts/episode {c:.2f} vs {mc:.2f} ({'fewer' if c < mc else 'equal' if c == mc else 'MORE'})")
-    # Beating MDC means no worse on success and on median time, and strictly better on one of them.
+    return f"**{label} {'beats' if beats_mdc(ours, mdc) else 'does not beat'} MDC**: " + "; ".join(parts) + "."
+
+
+def beats_mdc(ours: Mapping[str, Any], mdc: Mapping[str, Any]) -> bool:
+    """No worse than MDC on success, median time and contacts, and strictly better on success or time."""
+    s, m = ours["success_rate"], mdc["success_rate"]
+    t, mt = ours["median_time_to_goal_s"], mdc["median_time_to_goal_s"]
     time_known = t is not None and mt is not None
-    no_worse = s >= m and (not time_known or t <= mt)
-    head = "beats MDC" if no_worse and (s > m or (time_known and t < mt)) else "does not beat MDC"
-    return f"**{label} {head}**: " + "; ".join(parts) + "."
+    no_worse = s >= m and (not time_known or t <= mt) and ours["mean_contacts"] <= mdc["mean_contacts"]
+    return no_worse and (s > m or (time_known and t < mt))
 
 
 # -- training curves -----------------------------------------------------------------------------------
@@ -348,6 +353,7 @@ def _markdown(
             "are *not* zero-shot; `ppo_shared_random_reach` saw only 6 modules of 100 mm.",
             "",
         ]
+    lines += _summary_table(report["families"], learned)
     by_key = {f.key: f for f in families}
     for block in report["families"]:
         family = by_key[block["family"]]
@@ -368,10 +374,44 @@ def _markdown(
             "",
             "Periodic evaluation during training (50 episodes from seed 1 000 000 on `random_reach`, on the training "
             f"env's kinematic backend), learned (solid) vs MDC on the same seeds (dashed), from {sources} "
-            "(copies of the runs' `eval.csv`).",
+            "(copies of the runs' `eval.csv`). Median times there are over each controller's own successful "
+            "episodes, so MDC's excludes the episodes it fails.",
             "",
         ]
+        for label, path in curves.items():
+            last = {k: v[-1] for k, v in read_eval_csv(Path(path)).items()}
+            lines.append(
+                f"- `{label}` at {last['timesteps'] / 1e6:.1f}M module-samples: {100 * last['success_rate']:.0f} % "
+                f"success, median {last['median_time_to_goal']:.2f} s; MDC on the same seeds "
+                f"{100 * last['mdc_success_rate']:.0f} %, {last['mdc_median_time_to_goal']:.2f} s."
+            )
+        lines.append("")
     return "\n".join(lines)
+
+
+def _summary_table(blocks: Sequence[Mapping[str, Any]], learned: Sequence[str]) -> list[str]:
+    """Per family and learned policy: success and median time next to MDC's, and whether it beats MDC."""
+    head = "| family | MDC success, median time | " + " | ".join(learned) + " |"
+    lines = ["## Summary", "", head, "|" + "---|" * (2 + len(learned))]
+    for block in blocks:
+        rows = block["rows"]
+
+        def cell(s: Mapping[str, Any]) -> str:
+            return f"{100 * s['success_rate']:.0f} %, {_num(s['median_time_to_goal_s'], 2)} s"
+
+        verdicts = [
+            f"{cell(rows[n])}: {'**beats MDC**' if beats_mdc(rows[n], rows['MDC']) else 'does not beat MDC'}"
+            for n in learned
+            if n in rows
+        ]
+        lines.append(f"| {block['title']} | {cell(rows['MDC'])} | " + " | ".join(verdicts) + " |")
+    lines += [
+        "",
+        "*Beats MDC* means: no worse on success rate, median time to goal and contacts per episode, and strictly "
+        "better on success rate or median time. Episode counts differ per family (see each table).",
+        "",
+    ]
+    return lines
 
 
 def _family_note(family: Family) -> str:
