@@ -4,7 +4,7 @@ The bare loop is what a minimal hand-written env would do per control step, writ
 out here with raw pybullet calls on the same world (built by the same backend, so the
 arm, obstacles, solver and time step are identical): one motor command for all
 joints, ``k`` physics substeps, joint and link state reads, one closest-points query
-per obstacle (the proximity sensors) and one contact query. It replays exactly the
+per obstacle (the proximity sensors) and a contact query after every substep. It replays exactly the
 joint velocities the env commanded, so both do the same physics. The env in addition
 parses the action dict, applies the actuator limits, computes kinematics, proximity,
 observations, reward and infos.
@@ -71,7 +71,7 @@ def bare_case(physics_dt: float, actions):
     env = _env(physics_dt)  # only to build the identical world; stepped by hand below
     env.reset(seed=0)
     sim = env._sim
-    p = sim._client
+    cid = sim._cid  # raw pybullet calls with the client id, as the env's hot path makes them
     arm_id, joints, torques = sim._arm_id, sim._joints, sim._torques
     links = list(range(2 * env.arm.num_modules))
     obstacles = sim._obstacle_ids
@@ -85,16 +85,17 @@ def bare_case(physics_dt: float, actions):
 
         def work() -> int:
             for v in velocities:
-                p.setJointMotorControlArray(
-                    arm_id, joints, pybullet.VELOCITY_CONTROL, targetVelocities=v, forces=torques
+                pybullet.setJointMotorControlArray(
+                    arm_id, joints, pybullet.VELOCITY_CONTROL, targetVelocities=v, forces=torques, physicsClientId=cid
                 )
                 for _ in range(substeps):
-                    p.stepSimulation()
-                p.getJointStates(arm_id, joints)
-                p.getLinkStates(arm_id, links)
+                    pybullet.stepSimulation(physicsClientId=cid)
+                    # The env collects contacts after every substep (a link can touch and leave within a step).
+                    pybullet.getContactPoints(bodyA=arm_id, physicsClientId=cid)
+                pybullet.getJointStates(arm_id, joints, physicsClientId=cid)
+                pybullet.getLinkStates(arm_id, links, physicsClientId=cid)
                 for body in obstacles:
-                    p.getClosestPoints(arm_id, body, sensor_range)
-                p.getContactPoints(bodyA=arm_id)
+                    pybullet.getClosestPoints(arm_id, body, sensor_range, physicsClientId=cid)
             return len(velocities)
 
         return per_unit(work)
