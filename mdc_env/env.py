@@ -297,16 +297,7 @@ class ModularArmEnv(ParallelEnv):
 
     def _set_arm_constants(self, arm: ArmSpec) -> None:
         self._arm = arm
-        self._lengths = arm.lengths
-        self._radii = arm.column("radius")
-        self._sensor_range = arm.column("sensor_range")
-        self._limits = arm.column("joint_limit")[:, None]
-        self._max_velocity = arm.column("max_velocity")[:, None]
-        self._max_acceleration = arm.column("max_acceleration")[:, None]
-        self._base_rotation = arm.base_rotation
-        self._base_position = np.array(arm.base_position)
         self._constants = ArmConstants.from_arm(arm)
-        self._hops = self._constants.hops
 
     # -- PettingZoo API ---------------------------------------------------------------
     # Both return the same object every call (PettingZoo requires it); no method cache,
@@ -393,11 +384,10 @@ class ModularArmEnv(ParallelEnv):
     def _check_start_clear(self, episode: Episode) -> None:
         if not episode.obstacles:
             return
-        rot, origins, _ = forward_kinematics(
-            episode.joint_angles, self._lengths, self._base_rotation, self._base_position
-        )
-        tips = origins + rot[:, :, 2] * self._lengths[:, None]
-        gap = link_obstacle_geometry(origins, tips, obstacle_arrays(episode.obstacles))[0] - self._radii[:, None]
+        c = self._constants
+        rot, origins, _ = forward_kinematics(episode.joint_angles, c.lengths, c.base_rotation, c.base_position)
+        tips = origins + rot[:, :, 2] * c.lengths[:, None]
+        gap = link_obstacle_geometry(origins, tips, obstacle_arrays(episode.obstacles))[0] - c.radii[:, None]
         if np.any(gap < 0.0):
             i, j = map(int, np.argwhere(gap < 0.0)[0])
             raise ValueError(
@@ -415,12 +405,12 @@ class ModularArmEnv(ParallelEnv):
         assert readings is not None
         self._healthy = self._health_at(self.time)
         velocities = limit_velocity(
-            command * self._max_velocity,
+            command * self._constants.max_velocity,
             readings.angles[0],
             readings.velocities[0],
-            self._limits,
-            self._max_velocity,
-            self._max_acceleration,
+            self._constants.joint_limit,
+            self._constants.max_velocity,
+            self._constants.max_acceleration,
             self.control_dt,
             self._healthy,
         )
@@ -541,7 +531,7 @@ class ModularArmEnv(ParallelEnv):
         if self.render_mode == "human":
             return None
         width, height = self.render_size
-        target = (self._base_position + self.episode.goal) / 2
+        target = (self._constants.base_position + self.episode.goal) / 2
         return self._sim.render(width, height, target, distance=1.6 * self._arm.reach + 0.3)
 
     def close(self) -> None:
