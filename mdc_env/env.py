@@ -403,7 +403,7 @@ class ModularArmEnv(ParallelEnv):
         command = self._parse_actions(actions)
         readings = self._readings
         assert readings is not None
-        self._healthy = self._health_at(self.time)
+        # self._healthy is already the health at self.time: reset and every step's end set it.
         velocities = limit_velocity(
             command * self._constants.max_velocity,
             readings.angles[0],
