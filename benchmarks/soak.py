@@ -13,8 +13,13 @@ agents left out). After every reset and step it checks (see :func:`check_step`):
 * joint angles, velocities and accelerations stay within the module limits, with
   the documented exceptions: a module brakes to 0 at once when it fails, and a
   contact with an obstacle may decelerate joints faster than ``max_acceleration``;
-* a failed module's joints do not move; penetration into obstacles stays below
-  :data:`PENETRATION_BOUND`; no exception (PyBullet error) escapes.
+* a failed module's joints do not move (while its link penetrates an obstacle, the
+  contact may push it out at up to :data:`CONTACT_BRAKE_TOLERANCE`); penetration
+  into obstacles stays below :data:`PENETRATION_BOUND`; no exception (PyBullet
+  error) escapes.
+
+Speed and range limits are checked in contact too: the actuators give way to an
+obstacle but never beyond them (see :mod:`mdc_env.sim.pybullet`).
 
 Motor torques: the PyBullet backend switches to each new command within one physics
 step, so a long, heavy arm needs far more torque than gravity alone asks for
@@ -52,6 +57,7 @@ __all__ = [
     "ANGLE_TOLERANCE",
     "VELOCITY_TOLERANCE",
     "ACCELERATION_TOLERANCE",
+    "CONTACT_BRAKE_TOLERANCE",
     "PENETRATION_BOUND",
     "POLICIES",
     "SoakStats",
@@ -69,6 +75,9 @@ ANGLE_TOLERANCE = 1e-5
 VELOCITY_TOLERANCE = 1e-5
 #: Acceleration tolerance (rad/s²): two float32 velocities differenced over ``control_dt`` = 0.1 s.
 ACCELERATION_TOLERANCE = 1e-3
+#: Speed (rad/s) at which a braked module may still move while its link is in contact: the contact's
+#: position correction pushing a penetrating link out of an obstacle against the brake.
+CONTACT_BRAKE_TOLERANCE = 1e-3
 #: Largest link-into-obstacle penetration (m) the soak accepts; the measured worst is in docs/reliability.md.
 PENETRATION_BOUND = 0.020
 #: Clearance (m) under which a step counts as "at an obstacle" (besides reported contacts and the sweep bound).
@@ -209,6 +218,7 @@ class SoakStats:
     penetration_where: str = ""
     contact_acceleration_ratio: float = 0.0  # max |Δv / dt| / max_acceleration after a contact
     contact_failed_speed: float = 0.0  # rad/s of a braked module back-driven after a contact
+    limit_resolves: int = 0  # PyBullet substeps solved again to hold joints at a limit a contact broke
     contact_space_exits: int = 0  # observations whose joint angles left [-π, π] after a contact
     policies: dict[str, int] = field(default_factory=dict)
     modules_hist: dict[int, int] = field(default_factory=dict)
@@ -313,11 +323,10 @@ def check_step(
         stats.contact_steps += 1
     current = {"q": q, "v": v, "healthy": healthy, "touched": np.array(touched)}
     if touched:
-        # Once a link has touched an obstacle the motors may be back-driven (see the module docstring):
-        # measured, not enforced.
         record_excursions(stats, where, q, v, previous, healthy, env.control_dt, limits)
-        return current
-    check_limits(stats, where, q, v, previous, env.control_dt, limits)
+    # Speed and range limits hold in contact too (the actuators do not back-drive past them); only the
+    # acceleration limit may be broken by a contact stopping a joint (documented).
+    check_limits(stats, where, q, v, previous, env.control_dt, limits, contact=touched)
     return current
 
 
@@ -386,16 +395,17 @@ def check_limits(
     previous: dict[str, np.ndarray] | None,
     dt: float,
     limits: _Limits,
+    contact: bool = False,
 ) -> None:
-    """Joint range, speed and acceleration limits in free motion; a failed module must stand still."""
+    """Joint range and speed limits; a failed module must stand still; the acceleration limit unless ``contact``."""
+    if contact:
+        _check_range_and_speed(stats, where, q, v, limits)
+        if previous is not None and np.any(~previous["healthy"]):
+            _check_braked(stats, where, v, ~previous["healthy"], CONTACT_BRAKE_TOLERANCE)
+        return
     stats.max_velocity_ratio = max(stats.max_velocity_ratio, float(np.max(np.abs(v) / limits.max_velocity)))
     stats.max_angle_excess = max(stats.max_angle_excess, _excess(q, limits.joint_limit))
-    if np.any(np.abs(q) > limits.joint_limit + ANGLE_TOLERANCE):
-        i, j = np.argwhere(np.abs(q) > limits.joint_limit + ANGLE_TOLERANCE)[0]
-        stats.violation(where, f"joint angle [{i},{j}] = {q[i, j]:.6f} beyond ±{limits.joint_limit[i, 0]:.6f}")
-    if np.any(np.abs(v) > limits.max_velocity + VELOCITY_TOLERANCE):
-        i, j = np.argwhere(np.abs(v) > limits.max_velocity + VELOCITY_TOLERANCE)[0]
-        stats.violation(where, f"joint velocity [{i},{j}] = {v[i, j]:.6f} beyond ±{limits.max_velocity[i, 0]:.6f}")
+    _check_range_and_speed(stats, where, q, v, limits)
     if previous is None:
         return
     acceleration = np.abs(v - previous["v"]) / dt
@@ -404,8 +414,7 @@ def check_limits(
     # step that stops it may exceed max_acceleration (documented).
     failed = ~previous["healthy"]
     if np.any(failed):
-        if np.any(np.abs(v[failed]) > VELOCITY_TOLERANCE):
-            stats.violation(where, f"failed module moves: v = {v[failed].tolist()}")
+        _check_braked(stats, where, v, failed)
         stats.braking_steps += int(np.any(excess[failed]))
         excess[failed] = False
     free = acceleration - limits.max_acceleration
@@ -416,6 +425,22 @@ def check_limits(
         stats.violation(
             where, f"joint acceleration [{i},{j}] = {acceleration[i, j]:.4f} beyond {limits.max_acceleration[i, 0]:.4f}"
         )
+
+
+def _check_braked(
+    stats: SoakStats, where: str, v: np.ndarray, failed: np.ndarray, tolerance: float = VELOCITY_TOLERANCE
+) -> None:
+    if np.any(np.abs(v[failed]) > tolerance):
+        stats.violation(where, f"failed module moves: v = {v[failed].tolist()}")
+
+
+def _check_range_and_speed(stats: SoakStats, where: str, q: np.ndarray, v: np.ndarray, limits: _Limits) -> None:
+    if np.any(np.abs(q) > limits.joint_limit + ANGLE_TOLERANCE):
+        i, j = np.argwhere(np.abs(q) > limits.joint_limit + ANGLE_TOLERANCE)[0]
+        stats.violation(where, f"joint angle [{i},{j}] = {q[i, j]:.6f} beyond ±{limits.joint_limit[i, 0]:.6f}")
+    if np.any(np.abs(v) > limits.max_velocity + VELOCITY_TOLERANCE):
+        i, j = np.argwhere(np.abs(v) > limits.max_velocity + VELOCITY_TOLERANCE)[0]
+        stats.violation(where, f"joint velocity [{i},{j}] = {v[i, j]:.6f} beyond ±{limits.max_velocity[i, 0]:.6f}")
 
 
 def run_episode(
@@ -459,6 +484,7 @@ def run_episode(
     except (pybullet.error, Exception) as error:  # noqa: BLE001 - any escape is a finding, recorded with its type
         stats.violation(where, f"{type(error).__name__}: {error}")
     finally:
+        stats.limit_resolves += getattr(env._sim, "limit_resolves", 0)  # PyBullet backend only
         env.close()
     stats.episodes += 1
 
@@ -585,7 +611,8 @@ def report(stats: SoakStats, figures: dict[str, float], seed: int) -> str:
         f"steps touching an obstacle {stats.contact_steps}; steps at or after a contact {stats.touched_steps}",
         f"worst penetration    {stats.max_penetration * 1000:.3f} mm (bound {PENETRATION_BOUND * 1000:.1f} mm) "
         f"in {stats.penetration_where or '-'}",
-        "after a contact (measured, not enforced):",
+        f"substeps solved again to keep a contact from driving joints past a limit: {stats.limit_resolves}",
+        "after a contact (speed, range and brakes enforced; acceleration measured):",
         f"  worst angle beyond the range limit  {stats.contact_angle_excess:.4f} rad",
         f"  worst |velocity| / max_velocity     {stats.contact_velocity_ratio:.3f} in {stats.contact_velocity_where or '-'}",
         f"  worst |accel.| / max_acceleration   {stats.contact_acceleration_ratio:.3f}",

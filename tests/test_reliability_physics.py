@@ -8,19 +8,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mdc_env import SIMULATION_MODULE, Bar, Sphere
+from mdc_env import HARDWARE_MODULE, SIMULATION_MODULE, Bar, Sphere
 from mdc_env.env import OBS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import soak  # noqa: E402
 
-#: Deepest link-into-bar penetration (m) accepted while pressing at full command; measured 0.011 mm for one
-#: module and 2.9 mm for six modules (``python benchmarks/soak.py --press``, docs/reliability.md).
-PRESS_PENETRATION_BOUND = 0.005
-#: Measured joint speed while a six-module arm is pressed into a bar can reach 3.36 × max_velocity
-#: (contact back-drives the joints, docs/reliability.md); this bound catches a blow-up.
-BACK_DRIVE_BOUND = 4.0
+#: Deepest link-into-bar penetration (m) accepted while pressing at full command; measured 0.010 mm for one
+#: module, 0.11 mm for six and 0.6 mm for twelve (``python benchmarks/soak.py --press``, docs/reliability.md).
+PRESS_PENETRATION_BOUND = 0.002
+#: Joint speed over max_velocity allowed while pressing: the solver's rounding (measured 1 + 3e-7).
+SPEED_SLACK = 1e-5
 
 
 # Module 0's link touches the bar's surface when tilted by about 0.39 rad; crossing it needs well over 1 rad.
@@ -36,13 +35,47 @@ def test_short_arm_pressed_into_a_bar_at_full_command_stops_without_tunnelling_o
     assert r["speed_ratio"] <= 1.0 + 1e-6
 
 
-@pytest.mark.parametrize("all_joints", [False, True], ids=["base_joint_only", "every_joint"])
-def test_six_modules_pressed_into_a_bar_stay_bounded_and_on_their_side(all_joints):
-    r = soak.press_into_bar(6, all_joints=all_joints)
+@pytest.mark.parametrize(
+    ("num_modules", "all_joints"), [(6, False), (6, True), (12, True)], ids=["6_base_only", "6_every", "12_every"]
+)
+def test_long_arm_pressed_into_a_bar_keeps_every_joint_within_its_speed_limit(num_modules, all_joints):
+    # Every joint pushing makes the motors fight through the bar; the actuators give way, never faster
+    # than max_velocity (the PyBullet backend re-solves a substep that would break the limit).
+    r = soak.press_into_bar(num_modules, all_joints=all_joints)
     assert r["finite"] and r["contact_steps"] >= 90
-    assert r["penetration"] <= PRESS_PENETRATION_BOUND  # no tunnelling: a few mm at most
+    assert r["penetration"] <= PRESS_PENETRATION_BOUND  # no tunnelling
     assert r["base_tilt"] <= CONTACT_TILT + 0.01
-    assert r["speed_ratio"] <= BACK_DRIVE_BOUND  # back-driven by the contact, never blown up
+    assert r["speed_ratio"] <= 1.0 + SPEED_SLACK
+
+
+def test_contact_never_drives_a_joint_past_its_range_limit_or_a_braked_module(make_env):
+    # ±40° hardware modules swept into a bar at full command while modules 3–5 are failed (braked) from
+    # t = 0: the bar pushes on every link, yet no joint leaves its range and the braked ones hold.
+    modules = [SIMULATION_MODULE] + [HARDWARE_MODULE.with_changes(length=0.1, max_torque=200.0)] * 5
+    bar = Bar(start=(0.06, -0.3, 0.08), end=(0.06, 0.3, 0.08), radius=0.01)
+    env = make_env(
+        scenario="paper_reach",
+        modules=modules,
+        obstacles=[bar],
+        goal=[0.5, 0.0, 0.05],
+        terminate_on_success=False,
+        max_cycles=60,
+    )
+    obs, _ = env.reset(seed=0, options={"joint_angles": np.zeros((6, 2)), "failures": [(3, 0.0), (4, 0.0), (5, 0.0)]})
+    start = np.array([obs[a][OBS["joint_angles"]] for a in env.possible_agents])
+    limits = env.arm.column("joint_limit")[:, None]
+    vmax = env.arm.column("max_velocity")[:, None]
+    touched = 0
+    for k in range(60):
+        sign = 1.0 if k < 40 else -1.0  # press, then pull back past the start
+        obs, _, _, _, infos = env.step({a: np.array([sign, sign]) for a in env.possible_agents})
+        q = np.array([obs[a][OBS["joint_angles"]] for a in env.possible_agents])
+        v = np.array([obs[a][OBS["joint_velocities"]] for a in env.possible_agents])
+        touched += infos["module_0"]["collisions"] > 0
+        assert np.all(np.abs(q) <= limits + 1e-5)
+        assert np.all(np.abs(v) <= vmax * (1.0 + SPEED_SLACK))
+        np.testing.assert_allclose(q[3:], start[3:], atol=1e-4)  # the brakes hold against the bar
+    assert touched >= 10
 
 
 def test_start_pose_inside_an_obstacle_is_rejected_at_reset(make_env):

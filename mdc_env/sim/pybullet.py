@@ -10,6 +10,16 @@ massless-in-effect *gimbal* link behind a revolute joint about local y (joint
 ``2i + 1``), carrying a capsule of the module's radius around ``[0, l_i]`` on z.
 Obstacles are static capsules and spheres. Self-collision is off (the paper's arm
 never folds onto itself and the env does not model it).
+
+Actuators are velocity motors of bounded torque (``ModuleSpec.max_torque``) behind a
+non-backdrivable gearbox with end stops: an obstacle may stall a joint or push it
+back, but never faster than ``max_velocity`` nor past ``±joint_limit``, and a failed
+module's brake holds whatever pushes on it. PyBullet has no velocity-limit
+constraint (its ``maxJointVelocity`` clamps velocities after the contact solve and
+lets links sink into obstacles), so near obstacles each physics substep is checked
+and, if a contact drove a joint beyond its limits, solved again with that joint held
+at the limit it broke (:meth:`PyBulletSim._substep_within_limits`). In free motion
+the motors track their commands exactly and the check never fires.
 """
 
 from __future__ import annotations
@@ -32,6 +42,15 @@ from mdc_env.obstacles import Bar, Obstacle, Sphere
 __all__ = ["PyBulletSim"]
 
 _GIMBAL_MASS_FRACTION = 0.01
+#: Constraint force mixing near obstacles: a tiny regularisation without which the Dantzig LCP solver
+#: fails at contacts between motor-driven links and static obstacles and PyBullet falls back to 50
+#: iterations of sequential impulses (back-driving joints several times past their speed limit). Off
+#: in free motion, where the unregularised solve tracks commands to 1e-14 rad and it would cost 1e-8.
+_GLOBAL_CFM = 1e-10
+#: A joint held at a limit (or braked) gets this many times the arm's largest motor torque.
+_HOLD_TORQUE_FACTOR = 1e3
+#: Velocity slack (rad/s) before a substep counts as over a limit: the LCP's own rounding is ~1e-7.
+_LIMIT_SLACK = 1e-6
 _LIBC = ctypes.CDLL(None)
 _ARM_COLOR = (0.85, 0.55, 0.15, 1.0)
 _OBSTACLE_COLOR = (0.35, 0.4, 0.9, 1.0)
@@ -108,6 +127,12 @@ class PyBulletSim:
         self._torques: list[float] = []
         self._touching: set[tuple[int, int]] = set()
         self._cid = -1  # the client's id, for direct pybullet calls on the hot path
+        self._max_velocity: list[float] = []  # per joint, rad/s
+        self._joint_limit: list[float] = []  # per joint, rad
+        self._hold_torque = 0.0
+        self._reach_per_step = 0.0  # bound (m) on how far any point of the arm moves in one control step
+        self._regularized = False  # whether the solver runs with _GLOBAL_CFM (near obstacles)
+        self.limit_resolves = 0  # substeps solved again because a contact drove a joint past a limit
 
     # -- lifecycle ------------------------------------------------------------------
     def __getstate__(self) -> dict:
@@ -158,7 +183,9 @@ class PyBulletSim:
                 numSolverIterations=self.solver_iterations,
                 deterministicOverlappingPairs=1,
                 constraintSolverType=pybullet.CONSTRAINT_SOLVER_LCP_DANTZIG,
+                globalCFM=0.0,
             )
+        self._regularized = False
         self._arm_id = self._create_arm(p, arm)
         for i in range(arm.num_modules):
             p.setCollisionFilterGroupMask(self._arm_id, 2 * i, collisionFilterGroup=0, collisionFilterMask=0)
@@ -168,6 +195,12 @@ class PyBulletSim:
         # Joint order (θx, θy) per module: PyBullet joint 2i is about y, 2i + 1 about x.
         self._joints = [j for i in range(n) for j in (2 * i + 1, 2 * i)]
         self._torques = [m.max_torque for m in arm.modules for _ in range(2)]
+        self._max_velocity = [m.max_velocity for m in arm.modules for _ in range(2)]
+        self._joint_limit = [m.joint_limit for m in arm.modules for _ in range(2)]
+        self._hold_torque = _HOLD_TORQUE_FACTOR * max(self._torques)
+        # Each joint turns at most max_velocity; a point moves at most that times its distance from the joint.
+        chain = np.cumsum(arm.lengths[::-1])[::-1] + max(m.radius for m in arm.modules)
+        self._reach_per_step = self.control_dt * float(2.0 * np.sum(arm.column("max_velocity") * chain))
         self._touching = set()
         # Disable the default velocity motors so only our commands act.
         p.setJointMotorControlArray(
@@ -272,22 +305,115 @@ class PyBulletSim:
     def step(self, velocities: np.ndarray, locked: np.ndarray) -> None:
         self._require()
         cid = self._cid
+        targets = np.asarray(velocities, dtype=float).reshape(-1).tolist()
+        held = [bool(x) for x in np.asarray(locked, dtype=bool).reshape(-1) for _ in range(2)]
+        # A failed module's brake is non-backdrivable: it holds with the hold torque, not the motor's.
+        forces = (
+            [self._hold_torque if h else f for h, f in zip(held, self._torques, strict=True)]
+            if any(held)
+            else self._torques
+        )
+        self._motors(targets, forces)
+        # Contacts are collected after every substep: PyBullet reports only the current
+        # ones, and a link can touch and leave an obstacle within one control step.
+        touching: set[tuple[int, int]] = set()
+        near = bool(self._obstacle_ids) and self._within_reach()
+        if near != self._regularized:
+            pybullet.setPhysicsEngineParameter(globalCFM=_GLOBAL_CFM if near else 0.0, physicsClientId=cid)
+            self._regularized = near
+        if not self._obstacle_ids:
+            for _ in range(self.substeps):
+                pybullet.stepSimulation(physicsClientId=cid)
+        elif not near:
+            for _ in range(self.substeps):
+                pybullet.stepSimulation(physicsClientId=cid)
+                touching.update(self._touching_pairs())
+        else:
+            q, v = self._joint_lists()
+            for _ in range(self.substeps):
+                q, v = self._substep_within_limits(q, v, targets, forces, held)
+                touching.update(self._touching_pairs())
+        self._touching = touching
+
+    def _motors(self, targets: list[float], forces: list[float]) -> None:
         pybullet.setJointMotorControlArray(
             self._arm_id,
             self._joints,
             pybullet.VELOCITY_CONTROL,
-            targetVelocities=np.asarray(velocities, dtype=float).reshape(-1).tolist(),
-            forces=self._torques,
-            physicsClientId=cid,
+            targetVelocities=targets,
+            forces=forces,
+            physicsClientId=self._cid,
         )
-        # Contacts are collected after every substep: PyBullet reports only the current
-        # ones, and a link can touch and leave an obstacle within one control step.
-        touching: set[tuple[int, int]] = set()
-        for _ in range(self.substeps):
+
+    def _joint_lists(self) -> tuple[list[float], list[float]]:
+        states = pybullet.getJointStates(self._arm_id, self._joints, physicsClientId=self._cid)
+        return [s[0] for s in states], [s[1] for s in states]
+
+    def _within_reach(self) -> bool:
+        """Whether an obstacle is close enough that a link may touch it during the next control step."""
+        reach = self._reach_per_step
+        return any(
+            pybullet.getClosestPoints(self._arm_id, body, reach, physicsClientId=self._cid)
+            for body in self._obstacle_ids
+        )
+
+    def _velocity_bounds(self, q: list[float], held: list[bool]) -> tuple[list[float], list[float]]:
+        """Joint velocity interval (rad/s) that keeps each joint within its speed and range limits."""
+        dt = self.physics_dt
+        low, high = [], []
+        for angle, vmax, limit, h in zip(q, self._max_velocity, self._joint_limit, held, strict=True):
+            if h:
+                low.append(0.0)
+                high.append(0.0)
+                continue
+            # A joint already past a stop (it cannot be: the env rejects such starts) may only move back.
+            low.append(max(-vmax, min(0.0, (-limit - angle) / dt)))
+            high.append(min(vmax, max(0.0, (limit - angle) / dt)))
+        return low, high
+
+    def _substep_within_limits(
+        self, q: list[float], v: list[float], targets: list[float], forces: list[float], held: list[bool]
+    ) -> tuple[list[float], list[float]]:
+        """One physics substep from joint state ``(q, v)`` in which no joint breaks its speed or range limit.
+
+        A contact that drove joints past a limit is answered like a gearbox with end stops
+        answers it: the substep is taken again from the same state with those joints held at
+        the limit they broke (with the hold torque), until no joint breaks one (each pass
+        holds at least one more joint, so at most ``2N + 1`` passes). Returns the new joint state.
+        """
+        cid = self._cid
+        low, high = self._velocity_bounds(q, held)
+        hold_targets, hold_forces = list(targets), list(forces)
+        held_now: set[int] = set()
+        holding = False
+        while True:
             pybullet.stepSimulation(physicsClientId=cid)
-            if self._obstacle_ids:
-                touching.update(self._touching_pairs())
-        self._touching = touching
+            q1, v1 = self._joint_lists()
+            broken = {
+                j
+                for j, (x, lo, hi) in enumerate(zip(v1, low, high, strict=True))
+                if x < lo - _LIMIT_SLACK or x > hi + _LIMIT_SLACK
+            }
+            # Done when nothing broke, or when only joints already held did (by the solver's rounding).
+            if broken <= held_now:
+                break
+            for j in broken:
+                hold_targets[j] = low[j] if v1[j] < low[j] else high[j]
+                hold_forces[j] = self._hold_torque
+            held_now |= broken
+            holding = True
+            self.limit_resolves += 1
+            pybullet.resetJointStatesMultiDof(
+                self._arm_id,
+                self._joints,
+                targetValues=[[x] for x in q],
+                targetVelocities=[[x] for x in v],
+                physicsClientId=cid,
+            )
+            self._motors(hold_targets, hold_forces)
+        if holding:
+            self._motors(targets, forces)
+        return q1, v1
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         self._require()
