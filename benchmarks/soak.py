@@ -14,7 +14,8 @@ agents left out). After every reset and step it checks (see :func:`check_step`):
   the documented exceptions: a module brakes to 0 at once when it fails, and a
   contact with an obstacle may decelerate joints faster than ``max_acceleration``;
 * a failed module's joints do not move (while its link penetrates an obstacle, the
-  contact may push it out at up to :data:`CONTACT_BRAKE_TOLERANCE`); penetration
+  contact may push it out at up to :data:`CONTACT_BRAKE_TOLERANCE`, a hair past its
+  stop too: measured, not checked against the range); penetration
   into obstacles stays below :data:`PENETRATION_BOUND`; no exception (PyBullet
   error) escapes.
 
@@ -217,9 +218,9 @@ class SoakStats:
     contact_velocity_where: str = ""  # the episode and step of that worst case, to replay it
     penetration_where: str = ""
     contact_acceleration_ratio: float = 0.0  # max |Δv / dt| / max_acceleration after a contact
-    contact_failed_speed: float = 0.0  # rad/s of a braked module back-driven after a contact
+    contact_failed_speed: float = 0.0  # rad/s of a braked module pushed by a contact
+    contact_braked_angle_excess: float = -np.inf  # rad a braked module in contact crept past its stop
     limit_resolves: int = 0  # PyBullet substeps solved again to hold joints at a limit a contact broke
-    contact_space_exits: int = 0  # observations whose joint angles left [-π, π] after a contact
     policies: dict[str, int] = field(default_factory=dict)
     modules_hist: dict[int, int] = field(default_factory=dict)
 
@@ -290,13 +291,7 @@ def check_step(
             stats.violation(where, f"{agent} observation not finite: {o.tolist()}")
         elif not space.contains(o):
             outside = np.flatnonzero((o < space.low) | (o > space.high))
-            # Known open problem (docs/reliability.md): a ±180° joint back-driven by a contact past ±π
-            # leaves the joint_angles bounds; counted, not hidden, and only after a contact.
-            angles_only = set(outside.tolist()) <= set(range(OBS["joint_angles"].start, OBS["joint_angles"].stop))
-            if angles_only and touched:
-                stats.contact_space_exits += 1
-            else:
-                stats.violation(where, f"{agent} observation outside its space at {outside.tolist()}: {o.tolist()}")
+            stats.violation(where, f"{agent} observation outside its space at {outside.tolist()}: {o.tolist()}")
         info = dict(infos[agent])
         clearance = info.pop("min_clearance")
         if has_obstacles != math.isfinite(clearance):
@@ -399,9 +394,15 @@ def check_limits(
 ) -> None:
     """Joint range and speed limits; a failed module must stand still; the acceleration limit unless ``contact``."""
     if contact:
-        _check_range_and_speed(stats, where, q, v, limits)
-        if previous is not None and np.any(~previous["healthy"]):
-            _check_braked(stats, where, v, ~previous["healthy"], CONTACT_BRAKE_TOLERANCE)
+        # A braked module in contact may creep (CONTACT_BRAKE_TOLERANCE), a hair past its stop too.
+        braked = ~previous["healthy"] if previous is not None else np.zeros(len(q), dtype=bool)
+        moving = ~braked
+        _check_range_and_speed(stats, where, q[moving], v[moving], _Limits(*(x[moving] for x in vars(limits).values())))
+        if np.any(braked):
+            _check_braked(stats, where, v, braked, CONTACT_BRAKE_TOLERANCE)
+            stats.contact_braked_angle_excess = max(
+                stats.contact_braked_angle_excess, _excess(q[braked], limits.joint_limit[braked])
+            )
         return
     stats.max_velocity_ratio = max(stats.max_velocity_ratio, float(np.max(np.abs(v) / limits.max_velocity)))
     stats.max_angle_excess = max(stats.max_angle_excess, _excess(q, limits.joint_limit))
@@ -613,11 +614,11 @@ def report(stats: SoakStats, figures: dict[str, float], seed: int) -> str:
         f"in {stats.penetration_where or '-'}",
         f"substeps solved again to keep a contact from driving joints past a limit: {stats.limit_resolves}",
         "after a contact (speed, range and brakes enforced; acceleration measured):",
-        f"  worst angle beyond the range limit  {stats.contact_angle_excess:.4f} rad",
-        f"  worst |velocity| / max_velocity     {stats.contact_velocity_ratio:.3f} in {stats.contact_velocity_where or '-'}",
+        f"  worst angle beyond the range limit  {stats.contact_angle_excess:.1e} rad (braked modules included)",
+        f"  worst |velocity| / max_velocity     {stats.contact_velocity_ratio:.6f} in {stats.contact_velocity_where or '-'}",
         f"  worst |accel.| / max_acceleration   {stats.contact_acceleration_ratio:.3f}",
-        f"  worst speed of a braked module      {stats.contact_failed_speed:.4f} rad/s",
-        f"  observations with joint angles beyond ±pi {stats.contact_space_exits}",
+        f"  worst speed of a braked module      {stats.contact_failed_speed:.4f} rad/s "
+        f"(tolerance {CONTACT_BRAKE_TOLERANCE:.0e}), past its stop by {max(stats.contact_braked_angle_excess, 0):.1e} rad",
         f"policies             {dict(sorted(stats.policies.items()))}",
         f"modules per arm      {dict(sorted(stats.modules_hist.items()))}",
         f"RSS before / after   {figures['rss_before_mb']:.1f} MB / {figures['rss_after_mb']:.1f} MB "

@@ -467,8 +467,8 @@ def observation_matrix(
     local = rel @ r.rotations
     obs = np.repeat(constants.observation_constants[None], r.angles.shape[0], axis=0)
     obs[..., 0:6] = local.reshape(local.shape[0], local.shape[1], 6)
-    # Contacts can back-drive a ±180° joint past ±π (see docs/reliability.md); the same
-    # orientation wrapped back into [−π, π] keeps the observation inside its space.
+    # A ±180° joint may end a rounding error past its ±π stop (a custom backend may let it go
+    # further); the same orientation wrapped back into [−π, π] keeps the observation in its space.
     angles = r.angles
     if np.abs(angles).max(initial=0.0) > np.pi:
         angles = np.where(np.abs(angles) > np.pi, np.remainder(angles + np.pi, 2 * np.pi) - np.pi, angles)

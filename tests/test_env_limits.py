@@ -197,7 +197,7 @@ def test_arm_stops_at_a_bar_and_contacts_are_counted(make_env):
 
 
 def test_joint_angle_pushed_past_pi_is_observed_wrapped_inside_the_space(make_env):
-    # Contacts can back-drive a ±180° joint past ±π; the observation shows the same orientation wrapped.
+    # A ±180° joint past ±π (a rounding error at the stop, or a backend without stops) is observed wrapped.
     env = make_env(scenario="random_reach")
     env.reset(seed=0)
     q = np.zeros((6, 2))

@@ -145,7 +145,7 @@ def test_kinematic_and_pybullet_agree_up_to_the_first_contact_of_a_push_into_a_b
     assert np.linalg.norm(kin_ee[first] - pb_ee[first]) < 2e-3
     assert pb_clearance.min() > -1e-3  # PyBullet's own penetration stays under 1 mm at the default settings
     # Afterwards they differ by design: PyBullet's torque-limited base motor back-drives the other
-    # joints and wraps the arm round the bar; the kinematic arm stays stopped (see mdc_env.sim.kinematic).
+    # joints (within their limits) and wraps the arm round the bar; the kinematic arm stays stopped.
 
 
 @pytest.mark.parametrize(("gap", "touching"), [(0.0005, 1), (0.0009, 1), (0.0015, 0), (0.005, 0)])

@@ -49,6 +49,8 @@ _GIMBAL_MASS_FRACTION = 0.01
 _GLOBAL_CFM = 1e-10
 #: A joint held at a limit (or braked) gets this many times the arm's largest motor torque.
 _HOLD_TORQUE_FACTOR = 1e3
+#: How far inside a broken limit (rad/s) a joint is held.
+_HOLD_MARGIN = 1e-4
 #: Velocity slack (rad/s) before a substep counts as over a limit: the LCP's own rounding is ~1e-7.
 _LIMIT_SLACK = 1e-6
 _LIBC = ctypes.CDLL(None)
@@ -366,9 +368,9 @@ class PyBulletSim:
                 low.append(0.0)
                 high.append(0.0)
                 continue
-            # A joint already past a stop (it cannot be: the env rejects such starts) may only move back.
-            low.append(max(-vmax, min(0.0, (-limit - angle) / dt)))
-            high.append(min(vmax, max(0.0, (limit - angle) / dt)))
+            # A joint a rounding error past a stop is brought back onto it (at most at max_velocity).
+            low.append(min(vmax, max(-vmax, (-limit - angle) / dt)))
+            high.append(max(-vmax, min(vmax, (limit - angle) / dt)))
         return low, high
 
     def _substep_within_limits(
@@ -398,7 +400,12 @@ class PyBulletSim:
             if broken <= held_now:
                 break
             for j in broken:
-                hold_targets[j] = low[j] if v1[j] < low[j] else high[j]
+                # Held a hair inside the limit it broke: the regularised solve may overshoot a held
+                # target by ~1e-5 rad/s.
+                if v1[j] < low[j]:
+                    hold_targets[j] = min(low[j] + _HOLD_MARGIN, high[j])
+                else:
+                    hold_targets[j] = max(high[j] - _HOLD_MARGIN, low[j])
                 hold_forces[j] = self._hold_torque
             held_now |= broken
             holding = True
