@@ -414,7 +414,7 @@ class ModularArmEnv(ParallelEnv):
             self.control_dt,
             self._healthy,
         )
-        self._sim.step(velocities, ~self._healthy)
+        self._sim.step(velocities, ~self._healthy, float(readings.clearance[0]))
         self._cycle += 1
         previous_distance = readings.distance
         self._readings = readings = self._read()

@@ -33,8 +33,12 @@ class SimBackend(Protocol):
     def set_joint_state(self, angles: np.ndarray, velocities: np.ndarray) -> None:
         """Teleport the joints (rad, rad/s)."""
 
-    def step(self, velocities: np.ndarray, locked: np.ndarray) -> None:
-        """Track the commanded joint velocities (rad/s) for one control period; ``locked`` (N,) modules hold still."""
+    def step(self, velocities: np.ndarray, locked: np.ndarray, clearance: float | None = None) -> None:
+        """Track the commanded joint velocities (rad/s) for one control period; ``locked`` (N,) modules hold still.
+
+        ``clearance``, if the caller knows it, is the arm's surface-to-obstacle clearance (m) at the
+        step's start; a backend may use it to skip contact work when no link can reach an obstacle.
+        """
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured joint angles (rad) and velocities (rad/s)."""

@@ -200,7 +200,7 @@ class KinematicSim:
     def set_joint_state(self, angles: np.ndarray, velocities: np.ndarray) -> None:
         self._require().set_state(np.asarray(angles, dtype=float)[None], np.asarray(velocities, dtype=float)[None])
 
-    def step(self, velocities: np.ndarray, locked: np.ndarray) -> None:
+    def step(self, velocities: np.ndarray, locked: np.ndarray, clearance: float | None = None) -> None:
         self._require().step(np.asarray(velocities, dtype=float)[None], np.asarray(locked, dtype=bool)[None])
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:

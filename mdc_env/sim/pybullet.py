@@ -134,12 +134,16 @@ class PyBulletSim:
         self._hold_torque = 0.0
         self._reach_per_step = 0.0  # bound (m) on how far any point of the arm moves in one control step
         self._regularized = False  # whether the solver runs with _GLOBAL_CFM (near obstacles)
+        # Joint angles and velocities (lists, PyBullet's joint order) as of now, when already read.
+        self._state: tuple[list[float], list[float]] | None = None
         self.limit_resolves = 0  # substeps solved again because a contact drove a joint past a limit
 
     # -- lifecycle ------------------------------------------------------------------
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        state.update(_client=None, _cid=-1, _arm_id=-1, _obstacle_ids=[], _num_modules=0, _joints=[], _torques=[])
+        state.update(
+            _client=None, _cid=-1, _arm_id=-1, _obstacle_ids=[], _num_modules=0, _joints=[], _torques=[], _state=None
+        )
         return state
 
     def _connect(self) -> BulletClient:
@@ -204,6 +208,7 @@ class PyBulletSim:
         chain = np.cumsum(arm.lengths[::-1])[::-1] + max(m.radius for m in arm.modules)
         self._reach_per_step = self.control_dt * float(2.0 * np.sum(arm.column("max_velocity") * chain))
         self._touching = set()
+        self._state = None
         # Disable the default velocity motors so only our commands act.
         p.setJointMotorControlArray(
             self._arm_id, self._joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 2 * n, forces=self._torques
@@ -301,28 +306,29 @@ class PyBulletSim:
             self._arm_id, self._joints, targetValues=[[x] for x in q], targetVelocities=[[x] for x in v]
         )
         self._touching = set()
+        self._state = None
 
     # The hot path calls pybullet directly with the client id: BulletClient's per-call
     # attribute lookup costs about 1.4 µs, and a step makes a dozen or more calls.
-    def step(self, velocities: np.ndarray, locked: np.ndarray) -> None:
+    def step(self, velocities: np.ndarray, locked: np.ndarray, clearance: float | None = None) -> None:
         self._require()
         cid = self._cid
         targets = np.asarray(velocities, dtype=float).reshape(-1).tolist()
         held = [bool(x) for x in np.asarray(locked, dtype=bool).reshape(-1) for _ in range(2)]
         # A failed module's brake is non-backdrivable: it holds with the hold torque, not the motor's.
-        forces = (
-            [self._hold_torque if h else f for h, f in zip(held, self._torques, strict=True)]
-            if any(held)
-            else self._torques
-        )
+        forces = [self._hold_torque if h else f for h, f in zip(held, self._torques, strict=True)]
         self._motors(targets, forces)
-        # Contacts are collected after every substep: PyBullet reports only the current
-        # ones, and a link can touch and leave an obstacle within one control step.
-        touching: set[tuple[int, int]] = set()
-        near = bool(self._obstacle_ids) and self._within_reach()
+        if clearance is None:
+            near = bool(self._obstacle_ids) and self._within_reach()
+        else:
+            near = bool(self._obstacle_ids) and clearance < self._reach_per_step
         if near != self._regularized:
             pybullet.setPhysicsEngineParameter(globalCFM=_GLOBAL_CFM if near else 0.0, physicsClientId=cid)
             self._regularized = near
+        # Contacts are collected after every substep: PyBullet reports only the current
+        # ones, and a link can touch and leave an obstacle within one control step.
+        touching: set[tuple[int, int]] = set()
+        state, self._state = self._state, None
         if not self._obstacle_ids:
             for _ in range(self.substeps):
                 pybullet.stepSimulation(physicsClientId=cid)
@@ -331,10 +337,11 @@ class PyBulletSim:
                 pybullet.stepSimulation(physicsClientId=cid)
                 touching.update(self._touching_pairs())
         else:
-            q, v = self._joint_lists()
+            q, v = state or self._joint_lists()
             for _ in range(self.substeps):
                 q, v = self._substep_within_limits(q, v, targets, forces, held)
                 touching.update(self._touching_pairs())
+            self._state = (q, v)
         self._touching = touching
 
     def _motors(self, targets: list[float], forces: list[float]) -> None:
@@ -384,13 +391,19 @@ class PyBulletSim:
         holds at least one more joint, so at most ``2N + 1`` passes). Returns the new joint state.
         """
         cid = self._cid
+        pybullet.stepSimulation(physicsClientId=cid)
+        q1, v1 = self._joint_lists()
+        # The common case, decided without building bounds: every joint within speed and range.
+        if all(
+            abs(x) <= (_LIMIT_SLACK if h else vmax + _LIMIT_SLACK) and abs(a) <= limit + _LIMIT_SLACK * self.physics_dt
+            for x, a, vmax, limit, h in zip(v1, q1, self._max_velocity, self._joint_limit, held, strict=True)
+        ):
+            return q1, v1
         low, high = self._velocity_bounds(q, held)
         hold_targets, hold_forces = list(targets), list(forces)
         held_now: set[int] = set()
         holding = False
         while True:
-            pybullet.stepSimulation(physicsClientId=cid)
-            q1, v1 = self._joint_lists()
             broken = {
                 j
                 for j, (x, lo, hi) in enumerate(zip(v1, low, high, strict=True))
@@ -418,16 +431,18 @@ class PyBulletSim:
                 physicsClientId=cid,
             )
             self._motors(hold_targets, hold_forces)
+            pybullet.stepSimulation(physicsClientId=cid)
+            q1, v1 = self._joint_lists()
         if holding:
             self._motors(targets, forces)
         return q1, v1
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         self._require()
-        states = pybullet.getJointStates(self._arm_id, self._joints, physicsClientId=self._cid)
-        q = np.array([s[0] for s in states]).reshape(self._num_modules, 2)
-        v = np.array([s[1] for s in states]).reshape(self._num_modules, 2)
-        return q, v
+        if self._state is None:
+            self._state = self._joint_lists()
+        q, v = self._state
+        return np.reshape(q, (self._num_modules, 2)), np.reshape(v, (self._num_modules, 2))
 
     def _touching_pairs(self) -> set[tuple[int, int]]:
         """(module, obstacle body) pairs in contact now."""
