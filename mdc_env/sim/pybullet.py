@@ -337,11 +337,32 @@ class PyBulletSim:
                 pybullet.stepSimulation(physicsClientId=cid)
                 touching.update(self._touching_pairs())
         else:
-            q, v = state or self._joint_lists()
+            # Only a substep whose solve had contact rows can break a limit (elsewhere the motors
+            # track exactly), and PyBullet reports the contact points that solve used: joints are
+            # read and checked from the first such substep on. The rest of the step is checked
+            # too: the step's commands were planned to brake at a stop from where the joints were
+            # at its start, and a contact may have pushed them ahead of that plan.
+            before = state  # the exact joint state before the next substep, when known
+            perturbed = False
             for _ in range(self.substeps):
-                q, v = self._substep_within_limits(q, v, targets, forces, held)
-                touching.update(self._touching_pairs())
-            self._state = (q, v)
+                pybullet.stepSimulation(physicsClientId=cid)
+                pairs = self._touching_pairs()
+                perturbed = perturbed or bool(pairs)
+                if perturbed:
+                    q1, v1 = self._joint_lists()
+                    if not self._within_limits(q1, v1, held):
+                        if before is None:
+                            # After a contact-free substep the joints moved at their targets, and this
+                            # substep integrated q1 = q0 + dt · v1.
+                            dt = self.physics_dt
+                            before = ([a - dt * x for a, x in zip(q1, v1, strict=True)], targets)
+                        q1, v1 = self._resolve_within_limits(before, q1, v1, targets, forces, held)
+                        pairs = self._touching_pairs()
+                    before = (q1, v1)
+                else:
+                    before = None
+                touching.update(pairs)
+            self._state = before
         self._touching = touching
 
     def _motors(self, targets: list[float], forces: list[float]) -> None:
@@ -380,25 +401,32 @@ class PyBulletSim:
             high.append(max(-vmax, min(vmax, (limit - angle) / dt)))
         return low, high
 
-    def _substep_within_limits(
-        self, q: list[float], v: list[float], targets: list[float], forces: list[float], held: list[bool]
+    def _within_limits(self, q: list[float], v: list[float], held: list[bool]) -> bool:
+        """Whether every joint is within its speed and range limits (held joints: standing still)."""
+        slack, angle_slack = _LIMIT_SLACK, _LIMIT_SLACK * self.physics_dt
+        return all(
+            abs(x) <= (slack if h else vmax + slack) and abs(a) <= limit + angle_slack
+            for x, a, vmax, limit, h in zip(v, q, self._max_velocity, self._joint_limit, held, strict=True)
+        )
+
+    def _resolve_within_limits(
+        self,
+        before: tuple[list[float], list[float]],
+        q1: list[float],
+        v1: list[float],
+        targets: list[float],
+        forces: list[float],
+        held: list[bool],
     ) -> tuple[list[float], list[float]]:
-        """One physics substep from joint state ``(q, v)`` in which no joint breaks its speed or range limit.
+        """Take again the substep that ended at ``(q1, v1)`` past a limit, from joint state ``before``.
 
         A contact that drove joints past a limit is answered like a gearbox with end stops
-        answers it: the substep is taken again from the same state with those joints held at
-        the limit they broke (with the hold torque), until no joint breaks one (each pass
+        answers it: the substep is taken again from the same state with those joints held just
+        inside the limit they broke (with the hold torque), until no joint breaks one (each pass
         holds at least one more joint, so at most ``2N + 1`` passes). Returns the new joint state.
         """
         cid = self._cid
-        pybullet.stepSimulation(physicsClientId=cid)
-        q1, v1 = self._joint_lists()
-        # The common case, decided without building bounds: every joint within speed and range.
-        if all(
-            abs(x) <= (_LIMIT_SLACK if h else vmax + _LIMIT_SLACK) and abs(a) <= limit + _LIMIT_SLACK * self.physics_dt
-            for x, a, vmax, limit, h in zip(v1, q1, self._max_velocity, self._joint_limit, held, strict=True)
-        ):
-            return q1, v1
+        q, v = before
         low, high = self._velocity_bounds(q, held)
         hold_targets, hold_forces = list(targets), list(forces)
         held_now: set[int] = set()
