@@ -44,9 +44,9 @@ __all__ = ["PyBulletSim"]
 _GIMBAL_MASS_FRACTION = 0.01
 #: Constraint force mixing near obstacles: a tiny regularisation without which the Dantzig LCP solver
 #: fails at contacts between motor-driven links and static obstacles and PyBullet falls back to 50
-#: iterations of sequential impulses (back-driving joints several times past their speed limit). Off
-#: in free motion, where the unregularised solve tracks commands to 1e-14 rad and it would cost 1e-8.
-_GLOBAL_CFM = 1e-10
+#: iterations of sequential impulses (back-driving joints several times past their speed limit). 1e-14
+#: was too little in one soak episode; at 1e-12 tracking stays within 5e-15 rad. Off in free motion.
+_GLOBAL_CFM = 1e-12
 #: A joint held at a limit (or braked) gets this many times the arm's largest motor torque.
 _HOLD_TORQUE_FACTOR = 1e3
 #: How far inside a broken limit (rad/s) a joint is held.
