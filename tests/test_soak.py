@@ -90,3 +90,14 @@ def test_short_soak_of_the_kinematic_backend_finds_no_violation():
     stats, _ = soak.run_soak(episodes=20, seed=54321, max_steps=30, backend="kinematic")
     assert stats.violations == []
     assert stats.max_penetration == 0.0  # the kinematic backend stops links at obstacle surfaces
+
+
+# Soak episodes (seed 0) that once broke a limit at a contact, replayed alone: 955 pushed a joint ahead
+# of its braking plan so the rest of the step carried it past its stop, 130 presses a fully braked arm
+# into a bar, 1388 and 1944 are long arms back-driven at full speed, 40 is the deepest-penetration case.
+@pytest.mark.parametrize("episode", [40, 130, 955, 1388, 1944])
+def test_contact_cases_that_once_broke_a_limit_now_keep_every_limit(episode):
+    stats, figures = soak.run_soak(episodes=1, seed=0, first=episode)
+    assert stats.violations == []
+    assert stats.touched_steps > 0  # the episode does reach an obstacle
+    assert figures["clients_after"] == figures["clients_before"]
