@@ -132,6 +132,7 @@ class PyBulletSim:
         self._max_velocity: list[float] = []  # per joint, rad/s
         self._joint_limit: list[float] = []  # per joint, rad
         self._hold_torque = 0.0
+        self._none_held: list[bool] = []
         self._reach_per_step = 0.0  # bound (m) on how far any point of the arm moves in one control step
         self._regularized = False  # whether the solver runs with _GLOBAL_CFM (near obstacles)
         # Joint angles and velocities (lists, PyBullet's joint order) as of now, when already read.
@@ -204,6 +205,7 @@ class PyBulletSim:
         self._max_velocity = [m.max_velocity for m in arm.modules for _ in range(2)]
         self._joint_limit = [m.joint_limit for m in arm.modules for _ in range(2)]
         self._hold_torque = _HOLD_TORQUE_FACTOR * max(self._torques)
+        self._none_held = [False] * (2 * n)
         # Each joint turns at most max_velocity; a point moves at most that times its distance from the joint.
         chain = np.cumsum(arm.lengths[::-1])[::-1] + max(m.radius for m in arm.modules)
         self._reach_per_step = self.control_dt * float(2.0 * np.sum(arm.column("max_velocity") * chain))
@@ -314,9 +316,13 @@ class PyBulletSim:
         self._require()
         cid = self._cid
         targets = np.asarray(velocities, dtype=float).reshape(-1).tolist()
-        held = [bool(x) for x in np.asarray(locked, dtype=bool).reshape(-1) for _ in range(2)]
-        # A failed module's brake is non-backdrivable: it holds with the hold torque, not the motor's.
-        forces = [self._hold_torque if h else f for h, f in zip(held, self._torques, strict=True)]
+        locked = np.asarray(locked, dtype=bool).reshape(-1)
+        if locked.any():
+            held = [bool(x) for x in locked for _ in range(2)]
+            # A failed module's brake is non-backdrivable: it holds with the hold torque, not the motor's.
+            forces = [self._hold_torque if h else f for h, f in zip(held, self._torques, strict=True)]
+        else:
+            held, forces = self._none_held, self._torques
         self._motors(targets, forces)
         if clearance is None:
             near = bool(self._obstacle_ids) and self._within_reach()
