@@ -9,6 +9,8 @@ per step and printed with its r² (near 1 = linear growth).
 
 Besides the linear fit it prints the log-log slope, the growth exponent (1 = linear),
 and the physics part of each step (the backend's ``step``: motor command and substeps).
+For PyBullet the module sweep runs twice: as the env runs it (free-space joints driven by
+computed torques) and with velocity motors everywhere (one LCP over all motors per substep).
 
 Run: ``python -m benchmarks.scaling`` (≈ 1 min); ``--backend kinematic`` for the
 kinematic backend.
@@ -29,9 +31,15 @@ from benchmarks._timing import interleaved, linear_fit, per_unit, print_machine
 from mdc_env.obstacles import Sphere
 
 
-def _case(steps: int, **env_kwargs) -> tuple[Callable[[], float], list[float]]:
-    """A timing case and the list it appends the physics share (backend ``step`` seconds per step) to."""
+def _case(steps: int, motors: bool = False, **env_kwargs) -> tuple[Callable[[], float], list[float]]:
+    """A timing case and the list it appends the physics share (backend ``step`` seconds per step) to.
+
+    ``motors``: the PyBullet backend drives free-space joints by velocity motors (its LCP) instead of
+    computed torques, the reference the default replaced.
+    """
     env = mdc_env.parallel_env(max_cycles=10**9, terminate_on_success=False, **env_kwargs)
+    if motors:
+        env._sim.computed_torque = False
     n = env.arm.num_modules
     t = np.arange(steps)[:, None, None] * 0.1
     rates = 0.5 * np.sin(0.7 * t + np.arange(2 * n).reshape(1, n, 2))
@@ -107,6 +115,14 @@ def main() -> None:
         {n: _case(args.steps, scenario="random_reach", num_modules=n, backend=args.backend) for n in modules},
         args.rounds,
     )
+    if args.backend == "pybullet":
+        _sweep(
+            "module count, velocity motors in free space too (the LCP the computed torques replace)",
+            "modules",
+            modules,
+            {n: _case(args.steps, motors=True, scenario="random_reach", num_modules=n) for n in modules},
+            args.rounds,
+        )
     obstacles = [0, 1, 2, 4, 8, 16]
     _sweep(
         "obstacle count (6 modules, spheres outside the reach)",

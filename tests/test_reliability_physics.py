@@ -137,3 +137,22 @@ def test_required_torque_grows_with_length_mass_and_module_count():
     assert soak.required_torque((SIMULATION_MODULE.with_changes(mass=1.0),) * 6)[0] > base[0]
     assert soak.required_torque((SIMULATION_MODULE,) * 7)[0] > base[0]
     assert base[0] < SIMULATION_MODULE.max_torque  # the paper's arm needs no more than the default
+
+
+@pytest.mark.parametrize("num_modules", [6, 16])
+def test_free_space_computed_torques_move_the_arm_exactly_as_the_velocity_motors(make_env, num_modules):
+    # Far from obstacles the PyBullet backend drives the joints by inverse-dynamics torques (linear
+    # cost in the joints); the velocity motors' LCP is the reference. Random commands, 40 steps.
+    trajectories = []
+    for computed in (True, False):
+        env = make_env(scenario="random_reach", num_modules=num_modules, max_cycles=40, terminate_on_success=False)
+        env._sim.computed_torque = computed
+        env.reset(seed=5)
+        rng = np.random.default_rng(0)
+        rows = []
+        for _ in range(40):
+            env.step({a: rng.uniform(-1, 1, 2) for a in env.possible_agents})
+            rows.append(np.concatenate(env._sim.joint_state()))
+        trajectories.append(np.array(rows))
+        assert env._sim._torque_mode is computed
+    np.testing.assert_allclose(trajectories[0], trajectories[1], rtol=0, atol=1e-9)  # rad, rad/s

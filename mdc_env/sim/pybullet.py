@@ -18,8 +18,14 @@ module's brake holds whatever pushes on it. PyBullet has no velocity-limit
 constraint (its ``maxJointVelocity`` clamps velocities after the contact solve and
 lets links sink into obstacles), so near obstacles each physics substep is checked
 and, if a contact drove a joint beyond its limits, solved again with that joint held
-at the limit it broke (:meth:`PyBulletSim._substep_within_limits`). In free motion
+at the limit it broke (:meth:`PyBulletSim._resolve_within_limits`). In free motion
 the motors track their commands exactly and the check never fires.
+
+Where no obstacle is within a control step's reach (the env passes the arm's clearance),
+arms of four or more modules are driven by computed torques instead: per physics substep
+the inverse dynamics of the whole arm gives the torques that reach the commanded joint
+velocities, the same motion to 1e-9 rad at a cost linear in the number of joints, where
+the velocity motors' LCP grows faster (:meth:`PyBulletSim._step_computed_torque`).
 """
 
 from __future__ import annotations
@@ -49,6 +55,9 @@ _GIMBAL_MASS_FRACTION = 0.01
 _GLOBAL_CFM = 1e-12
 #: A joint held at a limit (or braked) gets this many times the arm's largest motor torque.
 _HOLD_TORQUE_FACTOR = 1e3
+#: Fewest modules for which free-space computed torques beat the velocity motors' LCP: for shorter
+#: arms the per-substep inverse-dynamics call costs more than it saves (``benchmarks/scaling.py``).
+_COMPUTED_TORQUE_MIN_MODULES = 4
 #: How far inside a broken limit (rad/s) a joint is held.
 _HOLD_MARGIN = 1e-4
 #: Velocity slack (rad/s) before a substep counts as over a limit: the LCP's own rounding is ~1e-7.
@@ -99,6 +108,9 @@ class PyBulletSim:
         solver_iterations: constraint solver iterations per physics step.
         gravity: world gravity (m/s²).
         gui: connect to the PyBullet GUI instead of DIRECT.
+        computed_torque: in free space (no obstacle within a step's reach) drive the joints of
+            arms of 4 or more modules by inverse-dynamics torques instead of velocity motors: the
+            same motion, at a cost linear in the number of joints (see :meth:`_step_computed_torque`).
     """
 
     def __init__(
@@ -108,6 +120,7 @@ class PyBulletSim:
         solver_iterations: int = 50,
         gravity: Sequence[float] = (0.0, 0.0, -9.81),
         gui: bool = False,
+        computed_torque: bool = True,
     ) -> None:
         substeps = control_dt / physics_dt
         if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
@@ -121,6 +134,7 @@ class PyBulletSim:
         self.solver_iterations = int(solver_iterations)
         self.gravity = tuple(float(g) for g in gravity)
         self.gui = bool(gui)
+        self.computed_torque = bool(computed_torque)
         self._client: BulletClient | None = None
         self._arm_id = -1
         self._obstacle_ids: list[int] = []
@@ -133,6 +147,8 @@ class PyBulletSim:
         self._joint_limit: list[float] = []  # per joint, rad
         self._hold_torque = 0.0
         self._none_held: list[bool] = []
+        self._indices: list[int] = []
+        self._torque_mode = False  # joints driven by computed torques (free space) instead of velocity motors
         self._reach_per_step = 0.0  # bound (m) on how far any point of the arm moves in one control step
         self._regularized = False  # whether the solver runs with _GLOBAL_CFM (near obstacles)
         # Joint angles and velocities (lists, PyBullet's joint order) as of now, when already read.
@@ -143,7 +159,15 @@ class PyBulletSim:
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state.update(
-            _client=None, _cid=-1, _arm_id=-1, _obstacle_ids=[], _num_modules=0, _joints=[], _torques=[], _state=None
+            _client=None,
+            _cid=-1,
+            _arm_id=-1,
+            _obstacle_ids=[],
+            _num_modules=0,
+            _joints=[],
+            _torques=[],
+            _state=None,
+            _torque_mode=False,
         )
         return state
 
@@ -206,15 +230,21 @@ class PyBulletSim:
         self._joint_limit = [m.joint_limit for m in arm.modules for _ in range(2)]
         self._hold_torque = _HOLD_TORQUE_FACTOR * max(self._torques)
         self._none_held = [False] * (2 * n)
+        self._indices = list(range(2 * n))
         # Each joint turns at most max_velocity; a point moves at most that times its distance from the joint.
         chain = np.cumsum(arm.lengths[::-1])[::-1] + max(m.radius for m in arm.modules)
         self._reach_per_step = self.control_dt * float(2.0 * np.sum(arm.column("max_velocity") * chain))
         self._touching = set()
         self._state = None
+        # PyBullet gives links a velocity damping of its own; the actuator model has none, and the
+        # computed-torque mode's inverse dynamics must match the forward dynamics exactly.
+        for link in range(2 * n):
+            p.changeDynamics(self._arm_id, link, linearDamping=0.0, angularDamping=0.0)
         # Disable the default velocity motors so only our commands act.
         p.setJointMotorControlArray(
             self._arm_id, self._joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 2 * n, forces=self._torques
         )
+        self._torque_mode = False
 
     @staticmethod
     def _create_arm(p: BulletClient, arm: ArmSpec) -> int:
@@ -323,11 +353,16 @@ class PyBulletSim:
             forces = [self._hold_torque if h else f for h, f in zip(held, self._torques, strict=True)]
         else:
             held, forces = self._none_held, self._torques
-        self._motors(targets, forces)
         if clearance is None:
             near = bool(self._obstacle_ids) and self._within_reach()
         else:
             near = bool(self._obstacle_ids) and clearance < self._reach_per_step
+        if not near and self.computed_torque and self._num_modules >= _COMPUTED_TORQUE_MIN_MODULES:
+            # No link can reach an obstacle within this step: free space, computed torques.
+            self._step_computed_torque(targets, forces)
+            return
+        self._torque_mode = False
+        self._motors(targets, forces)
         if near != self._regularized:
             pybullet.setPhysicsEngineParameter(globalCFM=_GLOBAL_CFM if near else 0.0, physicsClientId=cid)
             self._regularized = near
@@ -338,38 +373,96 @@ class PyBulletSim:
         if not self._obstacle_ids:
             for _ in range(self.substeps):
                 pybullet.stepSimulation(physicsClientId=cid)
-        elif not near:
-            for _ in range(self.substeps):
-                pybullet.stepSimulation(physicsClientId=cid)
-                touching.update(self._touching_pairs())
-        else:
-            # Only a substep whose solve had contact rows can break a limit (elsewhere the motors
-            # track exactly), and PyBullet reports the contact points that solve used: joints are
-            # read and checked from the first such substep on. The rest of the step is checked
-            # too: the step's commands were planned to brake at a stop from where the joints were
-            # at its start, and a contact may have pushed them ahead of that plan.
-            before = state  # the exact joint state before the next substep, when known
-            perturbed = False
-            for _ in range(self.substeps):
-                pybullet.stepSimulation(physicsClientId=cid)
-                pairs = self._touching_pairs()
-                perturbed = perturbed or bool(pairs)
-                if perturbed:
-                    q1, v1 = self._joint_lists()
-                    if not self._within_limits(q1, v1, held):
-                        if before is None:
-                            # After a contact-free substep the joints moved at their targets, and this
-                            # substep integrated q1 = q0 + dt · v1.
-                            dt = self.physics_dt
-                            before = ([a - dt * x for a, x in zip(q1, v1, strict=True)], targets)
-                        q1, v1 = self._resolve_within_limits(before, q1, v1, targets, forces, held)
-                        pairs = self._touching_pairs()
-                    before = (q1, v1)
-                else:
-                    before = None
-                touching.update(pairs)
-            self._state = before
+            self._touching = touching
+            return
+        # Only a substep whose solve had contact rows can break a limit (elsewhere the motors
+        # track exactly), and PyBullet reports the contact points that solve used: joints are
+        # read and checked from the first such substep on. The rest of the step is checked
+        # too: the step's commands were planned to brake at a stop from where the joints were
+        # at its start, and a contact may have pushed them ahead of that plan.
+        before = state  # the exact joint state before the next substep, when known
+        perturbed = False
+        for _ in range(self.substeps):
+            pybullet.stepSimulation(physicsClientId=cid)
+            pairs = self._touching_pairs()
+            perturbed = perturbed or bool(pairs)
+            if perturbed:
+                q1, v1 = self._joint_lists()
+                if not self._within_limits(q1, v1, held):
+                    if before is None:
+                        # After a contact-free substep the joints moved at their targets, and this
+                        # substep integrated q1 = q0 + dt · v1.
+                        dt = self.physics_dt
+                        before = ([a - dt * x for a, x in zip(q1, v1, strict=True)], targets)
+                    q1, v1 = self._resolve_within_limits(before, q1, v1, targets, forces, held)
+                    pairs = self._touching_pairs()
+                before = (q1, v1)
+            else:
+                before = None
+            touching.update(pairs)
+        self._state = before
         self._touching = touching
+
+    def _step_computed_torque(self, targets: list[float], forces: list[float]) -> None:
+        """One control step in free space, each joint driven by the torque that reaches its target now.
+
+        Per physics substep the inverse dynamics of the whole arm (gravity and coupling included)
+        gives the torques that bring every joint to its target velocity within the substep. This
+        tracks the commands exactly, as the velocity motors do, but costs PyBullet linear time in
+        the number of joints instead of an LCP solve over every motor (``benchmarks/scaling.py``).
+        Velocity motors take over near obstacles and whenever a torque would exceed its motor's.
+        """
+        cid, arm = self._cid, self._arm_id
+        if not self._torque_mode:
+            zero = [0.0] * len(self._joints)
+            pybullet.setJointMotorControlArray(
+                arm, self._joints, pybullet.VELOCITY_CONTROL, targetVelocities=zero, forces=zero, physicsClientId=cid
+            )
+            self._torque_mode = True
+        if self._regularized:
+            pybullet.setPhysicsEngineParameter(globalCFM=0.0, physicsClientId=cid)
+            self._regularized = False
+        # PyBullet's inverse dynamics takes every joint in index order: ours are pairwise swapped.
+        order = self._joints
+        target = [targets[k] for k in order]
+        limit = [forces[k] for k in order]
+        indices = self._indices
+        rate = 1.0 / self.physics_dt
+        state = self._state
+        if state is None:
+            q, v = self._index_lists()
+        else:
+            q, v = [state[0][k] for k in order], [state[1][k] for k in order]
+        touching: set[tuple[int, int]] = set()
+        for done in range(self.substeps):
+            accelerations = [(t - x) * rate for t, x in zip(target, v, strict=True)]
+            torques = pybullet.calculateInverseDynamics(arm, q, v, accelerations, physicsClientId=cid)
+            if any(abs(x) > f for x, f in zip(torques, limit, strict=True)):
+                # A motor would saturate: clipping its torque alone would leave the others' torques,
+                # planned with it, to fling the light gimbal links. The velocity motors' LCP shares
+                # out saturation consistently, so they take the rest of this step.
+                self._motors(targets, forces)
+                self._torque_mode = False
+                for _ in range(self.substeps - done):
+                    pybullet.stepSimulation(physicsClientId=cid)
+                    if self._obstacle_ids:
+                        touching.update(self._touching_pairs())
+                self._touching = touching
+                self._state = None
+                return
+            pybullet.setJointMotorControlArray(
+                arm, indices, pybullet.TORQUE_CONTROL, forces=torques, physicsClientId=cid
+            )
+            pybullet.stepSimulation(physicsClientId=cid)
+            if self._obstacle_ids:
+                touching.update(self._touching_pairs())
+            q, v = self._index_lists()
+        self._touching = touching
+        self._state = ([q[k] for k in order], [v[k] for k in order])
+
+    def _index_lists(self) -> tuple[list[float], list[float]]:
+        states = pybullet.getJointStates(self._arm_id, self._indices, physicsClientId=self._cid)
+        return [s[0] for s in states], [s[1] for s in states]
 
     def _motors(self, targets: list[float], forces: list[float]) -> None:
         pybullet.setJointMotorControlArray(
