@@ -231,13 +231,17 @@ class Readings:
 
 
 # -- kinematics --------------------------------------------------------------------------------------
+#: Batch size from which :func:`frames` composes module rotations one product per module.
+_SEQUENTIAL_PRODUCT_MIN_BATCH = 32
+
+
 def frames(angles: np.ndarray, constants: ArmConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World frames of ``B`` arms: rotations ``(B, N, 3, 3)``, origins ``(B, N, 3)``, end effectors ``(B, 3)``.
 
     Same convention and result as :func:`mdc_env.kinematics.forward_kinematics`
     (``F_i = F_{i−1} · Trans(0, 0, l_{i−1}) · Ry(θy_i) · Rx(θx_i)``), written for few
-    numpy calls: one ``cos``/``sin`` for all joints, a doubling prefix product for the
-    rotations and a cumulative sum for the origins.
+    numpy calls: one ``cos``/``sin`` for all joints, a prefix product for the rotations
+    (by doubling for small batches) and a cumulative sum for the origins.
     """
     b, n = angles.shape[0], angles.shape[1]
     c = np.cos(angles)
@@ -254,14 +258,20 @@ def frames(angles: np.ndarray, constants: ArmConstants) -> tuple[np.ndarray, np.
     local[..., 2, 0] = -sb
     local[..., 2, 1] = cb * sa
     local[..., 2, 2] = cb * ca
-    # Inclusive prefix product R_i = R_base · L_0 ⋯ L_i by doubling (Hillis–Steele): ⌈log₂ N⌉ batched
-    # matrix products instead of N sequential ones; each pass composes blocks already in order.
+    # Inclusive prefix product R_i = R_base · L_0 ⋯ L_i. Few arms: by doubling (Hillis–Steele),
+    # ⌈log₂ N⌉ batched products instead of N − 1, as numpy's per-call cost dominates. Many arms:
+    # one product per module, since doubling multiplies about twice as many matrices in all
+    # (measured crossover near 32 arms: 2× faster at 256 arms, 1.6× slower for one).
     np.matmul(constants.base_rotation, local[:, 0], out=local[:, 0])
     rotations = local
-    shift = 1
-    while shift < n:
-        rotations[:, shift:] = rotations[:, :-shift] @ rotations[:, shift:]
-        shift *= 2
+    if b >= _SEQUENTIAL_PRODUCT_MIN_BATCH:
+        for i in range(1, n):
+            np.matmul(rotations[:, i - 1], rotations[:, i], out=rotations[:, i])
+    else:
+        shift = 1
+        while shift < n:
+            rotations[:, shift:] = rotations[:, :-shift] @ rotations[:, shift:]
+            shift *= 2
     # Trans(0, 0, l_{i-1}) in the parent's frame: origins are the base plus the running sum of z axes × lengths.
     steps = np.cumsum(rotations[..., :, 2] * constants.lengths[:, None], axis=1)  # (B, N, 3)
     origins = np.empty((b, n, 3))

@@ -24,10 +24,11 @@ def _arm(scenario: str = "paper_reach"):
     return mdc_env.make_scenario(scenario).arm
 
 
-def test_batched_frames_equal_forward_kinematics():
+@pytest.mark.parametrize("batch", [5, core._SEQUENTIAL_PRODUCT_MIN_BATCH + 3], ids=["doubling", "sequential"])
+def test_batched_frames_equal_forward_kinematics(batch):
     arm = _arm("paper_long_third_link")
     rng = np.random.default_rng(0)
-    angles = rng.uniform(-math.pi, math.pi, (5, arm.num_modules, 2))
+    angles = rng.uniform(-math.pi, math.pi, (batch, arm.num_modules, 2))
     constants = core.ArmConstants.from_arm(arm)
     rotations, origins, ee = core.frames(angles, constants)
     ref = forward_kinematics(angles, arm.lengths, arm.base_rotation, np.array(arm.base_position))
