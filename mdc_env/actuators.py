@@ -47,11 +47,12 @@ def limit_velocity(
     ``joint_limit``, ``max_velocity`` and ``max_acceleration`` may be ``(N, 1)`` per module.
     ``healthy`` (``(..., N)`` bool) zeroes the command of failed modules.
     """
-    v = np.clip(target, -max_velocity, max_velocity)
+    # np.minimum/np.maximum: the same values as np.clip without its Python-level wrapper.
+    v = np.minimum(np.maximum(target, -max_velocity), max_velocity)
     dv = max_acceleration * dt
-    v = np.clip(v, qd - dv, qd + dv)
-    up = _braking_speed(joint_limit - q, max_acceleration, dt)
-    down = _braking_speed(joint_limit + q, max_acceleration, dt)
+    v = np.minimum(np.maximum(v, qd - dv), qd + dv)
+    # Room to the upper and the lower stop in one call (elementwise the same as two).
+    up, down = _braking_speed(np.array((joint_limit - q, joint_limit + q)), max_acceleration, dt)
     v = np.minimum(v, np.maximum(up, 0.0))
     v = np.maximum(v, -np.maximum(down, 0.0))
     if healthy is not None:

@@ -445,12 +445,12 @@ def read(
     else:
         m = obstacles.count
         # The nearest obstacle of every link, by flat fancy indexing (cheaper than take_along_axis).
-        flat = np.argmin(pose.axis_distance, axis=2).ravel() + np.arange(b * n) * m
+        flat = pose.axis_distance.argmin(axis=2).ravel() + np.arange(b * n) * m
         nearest_distance = pose.axis_distance.reshape(-1)[flat].reshape(b, n)
         proximity = nearest_distance <= sensor_range
         obstacle_point = _sensed_points(flat[proximity.ravel()], proximity, constants, obstacles, pose)
         obstacle_distance = np.minimum(np.maximum(nearest_distance, 0.0), sensor_range)
-        clearance = np.min(nearest_distance - constants.radii, axis=1)
+        clearance = (nearest_distance - constants.radii).min(axis=1)
     return Readings(
         angles=angles,
         velocities=velocities,
@@ -471,7 +471,7 @@ def observation_matrix(
 ) -> np.ndarray:
     """``(B, N, OBS_DIM)`` float32 observations, rows laid out as :data:`OBSERVATION_FIELDS`."""
     r = readings
-    points = np.stack([r.end_effector, goal], axis=1)  # (B, 2, 3)
+    points = np.concatenate([r.end_effector[:, None], goal[:, None]], axis=1)  # (B, 2, 3)
     # R_iᵀ (p − o_i) for the end effector and the goal at once: (B, N, 2, 3).
     rel = points[:, None, :, :] - r.origins[:, :, None, :]
     local = rel @ r.rotations
@@ -510,7 +510,8 @@ def reward_terms(
         "progress": weights["progress"] * (previous_distance - readings.distance),
         "success": weights["success"] * success,
         "collision": -weights["collision"] * readings.contacts.sum(axis=1),
-        "action": -weights["action"] * squared.reshape(squared.shape[0], -1).mean(axis=1),
+        # sum / count is what .mean does, without its Python-level wrapper.
+        "action": -weights["action"] * (squared.reshape(squared.shape[0], -1).sum(axis=1) / squared[0].size),
     }
     reward = terms["progress"] + terms["success"] + terms["collision"] + terms["action"]
     return terms, reward, success

@@ -469,7 +469,7 @@ class ModularArmEnv(ParallelEnv):
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"action of {agent} must be finite, got {value.tolist()}")
             command[index] = value
-        return np.clip(command, -1.0, 1.0)
+        return np.minimum(np.maximum(command, -1.0), 1.0)
 
     # -- measurement ------------------------------------------------------------------
     def _read(self) -> core.Readings:
@@ -503,7 +503,7 @@ class ModularArmEnv(ParallelEnv):
             "min_clearance": float(r.clearance[0]),
             "time": self.time,
             "saturated_joints": int(core.saturated_joints(r.angles, self._constants)[0]),
-            "failed_modules": int(np.count_nonzero(~self._healthy)),
+            "failed_modules": self._arm.num_modules - int(self._healthy.sum()),
             "reward_terms": terms,
         }
         proximity = r.proximity[0].tolist()
