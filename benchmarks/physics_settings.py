@@ -30,7 +30,7 @@ import numpy as np
 import mdc_env
 from benchmarks._timing import interleaved, per_unit, print_machine
 from mdc_env.obstacles import Bar, Sphere
-from mdc_env.sim.pybullet import PyBulletSim
+from mdc_env.sim.pybullet import PyBulletSim, _quiet_stdout
 
 CONTROL_DT = 0.1
 #: The setting the cost ratios are relative to: (solver, physics_dt, solver_iterations).
@@ -44,7 +44,8 @@ class _SequentialImpulseSim(PyBulletSim):
         super().build(arm, obstacles)
         import pybullet
 
-        self._client.setPhysicsEngineParameter(constraintSolverType=pybullet.CONSTRAINT_SOLVER_LCP_SI)
+        with _quiet_stdout():  # PyBullet prints "switched solver" on every switch
+            self._client.setPhysicsEngineParameter(constraintSolverType=pybullet.CONSTRAINT_SOLVER_LCP_SI)
 
 
 def _make_env(solver: str = "dantzig", **kwargs):
