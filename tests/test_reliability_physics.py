@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from mdc_env import HARDWARE_MODULE, SIMULATION_MODULE, Bar, Sphere
+from mdc_env.arm import uniform_arm
 from mdc_env.env import OBS
+from mdc_env.sim.pybullet import PyBulletSim
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
@@ -156,3 +158,23 @@ def test_free_space_computed_torques_move_the_arm_exactly_as_the_velocity_motors
         trajectories.append(np.array(rows))
         assert env._sim._torque_mode is computed
     np.testing.assert_allclose(trajectories[0], trajectories[1], rtol=0, atol=1e-9)  # rad, rad/s
+
+
+def test_backend_stepped_without_a_clearance_finds_the_nearby_bar_itself_and_keeps_the_speed_limit():
+    # The env passes its clearance to the backend; used on its own, the backend queries PyBullet.
+    arm = uniform_arm(6, SIMULATION_MODULE)
+    sim = PyBulletSim()
+    try:
+        sim.build(arm, [Bar(start=(0.06, -0.3, 0.08), end=(0.06, 0.3, 0.08), radius=0.01)])
+        sim.set_joint_state(np.zeros((6, 2)), np.zeros((6, 2)))
+        vmax = SIMULATION_MODULE.max_velocity
+        command = np.tile([0.0, vmax], (6, 1))  # every joint about y at full speed, into the bar
+        touched = 0
+        for _ in range(60):
+            sim.step(command, np.zeros(6, dtype=bool))
+            _, v = sim.joint_state()
+            assert np.all(np.abs(v) <= vmax * (1.0 + SPEED_SLACK))
+            touched += int(sim.contacts().sum() > 0)
+        assert touched >= 20 and not sim._torque_mode  # near the bar: velocity motors, limits enforced
+    finally:
+        sim.close()
