@@ -276,8 +276,9 @@ def check_step(
     v = _joint_matrix(obs, agents, "joint_velocities")
     healthy = _joint_matrix(obs, agents, "healthy")[:, 0] > 0.5
     clearance = infos[agents[0]]["min_clearance"]
-    # PyBullet reports the contacts of a step's last physics substep only: a link may touch an obstacle
-    # mid-step and be clear again at its end, so the clearance is taken along the whole step's path.
+    # Besides the contacts the env reports (collected at every physics substep), a step counts as at an
+    # obstacle when the clearance along its whole path comes within CONTACT_CLEARANCE: a conservative
+    # extra, as a link may pass close to an obstacle mid-step and be clear again at its end.
     path_clearance = clearance
     if has_obstacles and previous is not None:
         path_clearance = min(clearance, _path_clearance(env, previous["q"], q))

@@ -353,19 +353,16 @@ class PyBulletSim:
             forces = [self._hold_torque if h else f for h, f in zip(held, self._torques, strict=True)]
         else:
             held, forces = self._none_held, self._torques
-        if clearance is None:
-            near = bool(self._obstacle_ids) and self._within_reach()
-        else:
-            near = bool(self._obstacle_ids) and clearance < self._reach_per_step
+        near = bool(self._obstacle_ids) and (
+            self._within_reach() if clearance is None else clearance < self._reach_per_step
+        )
         if not near and self.computed_torque and self._num_modules >= _COMPUTED_TORQUE_MIN_MODULES:
             # No link can reach an obstacle within this step: free space, computed torques.
             self._step_computed_torque(targets, forces)
             return
         self._torque_mode = False
         self._motors(targets, forces)
-        if near != self._regularized:
-            pybullet.setPhysicsEngineParameter(globalCFM=_GLOBAL_CFM if near else 0.0, physicsClientId=cid)
-            self._regularized = near
+        self._regularize(near)
         # Contacts are collected after every substep: PyBullet reports only the current
         # ones, and a link can touch and leave an obstacle within one control step.
         touching: set[tuple[int, int]] = set()
@@ -419,9 +416,7 @@ class PyBulletSim:
                 arm, self._joints, pybullet.VELOCITY_CONTROL, targetVelocities=zero, forces=zero, physicsClientId=cid
             )
             self._torque_mode = True
-        if self._regularized:
-            pybullet.setPhysicsEngineParameter(globalCFM=0.0, physicsClientId=cid)
-            self._regularized = False
+        self._regularize(False)
         # PyBullet's inverse dynamics takes every joint in index order: ours are pairwise swapped.
         order = self._joints
         target = [targets[k] for k in order]
@@ -430,7 +425,7 @@ class PyBulletSim:
         rate = 1.0 / self.physics_dt
         state = self._state
         if state is None:
-            q, v = self._index_lists()
+            q, v = self._joint_lists(indices)
         else:
             q, v = [state[0][k] for k in order], [state[1][k] for k in order]
         touching: set[tuple[int, int]] = set()
@@ -456,13 +451,15 @@ class PyBulletSim:
             pybullet.stepSimulation(physicsClientId=cid)
             if self._obstacle_ids:
                 touching.update(self._touching_pairs())
-            q, v = self._index_lists()
+            q, v = self._joint_lists(indices)
         self._touching = touching
         self._state = ([q[k] for k in order], [v[k] for k in order])
 
-    def _index_lists(self) -> tuple[list[float], list[float]]:
-        states = pybullet.getJointStates(self._arm_id, self._indices, physicsClientId=self._cid)
-        return [s[0] for s in states], [s[1] for s in states]
+    def _regularize(self, on: bool) -> None:
+        """Run the solver with or without :data:`_GLOBAL_CFM` (a call only when it changes)."""
+        if on != self._regularized:
+            pybullet.setPhysicsEngineParameter(globalCFM=_GLOBAL_CFM if on else 0.0, physicsClientId=self._cid)
+            self._regularized = on
 
     def _motors(self, targets: list[float], forces: list[float]) -> None:
         pybullet.setJointMotorControlArray(
@@ -474,8 +471,11 @@ class PyBulletSim:
             physicsClientId=self._cid,
         )
 
-    def _joint_lists(self) -> tuple[list[float], list[float]]:
-        states = pybullet.getJointStates(self._arm_id, self._joints, physicsClientId=self._cid)
+    def _joint_lists(self, joints: list[int] | None = None) -> tuple[list[float], list[float]]:
+        """Angles and velocities of ``joints`` (PyBullet indices; default ours, in (θx, θy) order)."""
+        states = pybullet.getJointStates(
+            self._arm_id, self._joints if joints is None else joints, physicsClientId=self._cid
+        )
         return [s[0] for s in states], [s[1] for s in states]
 
     def _within_reach(self) -> bool:
