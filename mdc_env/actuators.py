@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mdc_env import kernels
+
 __all__ = ["limit_velocity"]
 
 
@@ -47,6 +49,51 @@ def limit_velocity(
     ``joint_limit``, ``max_velocity`` and ``max_acceleration`` may be ``(N, 1)`` per module.
     ``healthy`` (``(..., N)`` bool) zeroes the command of failed modules.
     """
+    compiled = kernels.compiled
+    if compiled is not None and _per_module_shapes(target, q, qd, joint_limit, max_velocity, max_acceleration, healthy):
+        out = np.empty(target.shape)
+        compiled.limit_velocity(
+            np.ascontiguousarray(target, dtype=float),
+            np.ascontiguousarray(q, dtype=float),
+            np.ascontiguousarray(qd, dtype=float),
+            joint_limit,
+            max_velocity,
+            max_acceleration,
+            float(dt),
+            None if healthy is None else np.ascontiguousarray(healthy, dtype=bool),
+            out,
+        )
+        return out
+    return _limit_velocity_numpy(target, q, qd, joint_limit, max_velocity, max_acceleration, dt, healthy)
+
+
+def _per_module_shapes(target, q, qd, joint_limit, max_velocity, max_acceleration, healthy) -> bool:
+    """Whether the arguments have the compiled kernel's layout: ``(..., N, 2)`` joints, ``(N, 1)`` limits."""
+    if not (isinstance(target, np.ndarray) and isinstance(q, np.ndarray) and isinstance(qd, np.ndarray)):
+        return False
+    shape = target.shape
+    if len(shape) < 2 or shape[-1] != 2 or q.shape != shape or qd.shape != shape:
+        return False
+    limits = (joint_limit, max_velocity, max_acceleration)
+    if not all(
+        isinstance(x, np.ndarray) and x.shape == (shape[-2], 1) and x.dtype == np.float64 and x.flags.c_contiguous
+        for x in limits
+    ):
+        return False
+    return healthy is None or np.shape(healthy) == shape[:-1]
+
+
+def _limit_velocity_numpy(
+    target: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    joint_limit: np.ndarray,
+    max_velocity: np.ndarray,
+    max_acceleration: np.ndarray,
+    dt: float,
+    healthy: np.ndarray | None = None,
+) -> np.ndarray:
+    """The numpy reference of :func:`limit_velocity` (any broadcastable shapes)."""
     # np.minimum/np.maximum: the same values as np.clip without its Python-level wrapper.
     v = np.minimum(np.maximum(target, -max_velocity), max_velocity)
     dv = max_acceleration * dt

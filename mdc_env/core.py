@@ -8,8 +8,12 @@ touches a physics engine or keeps state.
 Shapes: ``N`` modules per arm, ``M`` obstacles per arm (arms with fewer obstacles are
 padded; see :class:`BatchObstacles`). Units are SI: metres, radians, seconds.
 
-The hot path is written for small arrays, where numpy's per-call overhead (≈1 µs)
-dominates the arithmetic: constants are precomputed once per arm or episode, the
+The hot path (:func:`geometry`, :func:`read`, :func:`observation_matrix`) runs in the
+compiled kernels of :mod:`mdc_env.kernels` when they are built: numpy's per-call
+overhead (≈1 µs) dominates the arithmetic on arrays this small, and one kernel call
+replaces 50–100 numpy calls. The numpy code below is the reference they are tested
+against (``tests/test_kernels.py``) and the fallback where they are not built; it too
+is written for small arrays: constants are precomputed once per arm or episode, the
 segment distance uses matrix products instead of ``(B, N, M, 3)`` temporaries where
 it can, and ``np.minimum``/``np.maximum`` replace the slower ``np.clip``.
 """
@@ -21,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mdc_env import kernels
 from mdc_env.arm import ArmSpec
 from mdc_env.obstacles import Obstacle, obstacle_arrays
 
@@ -105,15 +110,17 @@ class ArmConstants:
         constants = np.zeros((n, OBS_DIM), dtype=np.float32)
         constants[:, OBS["hops_to_end_effector"]] = hops[:, None]
         constants[:, OBS["link_length"]] = lengths[:, None]
+        # Contiguous float64 throughout: the compiled kernels take these buffers as they are.
+        column = lambda name: np.ascontiguousarray(arm.column(name), dtype=float)  # noqa: E731
         return cls(
             num_modules=n,
-            lengths=lengths,
-            radii=arm.column("radius"),
-            sensor_range=arm.column("sensor_range"),
-            joint_limit=arm.column("joint_limit")[:, None],
-            max_velocity=arm.column("max_velocity")[:, None],
-            max_acceleration=arm.column("max_acceleration")[:, None],
-            base_rotation=arm.base_rotation,
+            lengths=np.ascontiguousarray(lengths, dtype=float),
+            radii=column("radius"),
+            sensor_range=column("sensor_range"),
+            joint_limit=column("joint_limit")[:, None],
+            max_velocity=column("max_velocity")[:, None],
+            max_acceleration=column("max_acceleration")[:, None],
+            base_rotation=np.ascontiguousarray(arm.base_rotation, dtype=float),
             base_position=np.array(arm.base_position, dtype=float),
             hops=hops,
             observation_constants=constants,
@@ -145,6 +152,9 @@ class BatchObstacles:
     _expanded: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        # Contiguous, as the compiled kernels take them.
+        for name, dtype in (("starts", float), ("ends", float), ("radii", float), ("valid", bool)):
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), dtype=dtype))
         directions = self.ends - self.starts
         object.__setattr__(self, "directions", directions)
         object.__setattr__(self, "starts_t", np.ascontiguousarray(self.starts.transpose(0, 2, 1)))
@@ -360,6 +370,33 @@ class Geometry:
 
 def geometry(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles) -> Geometry:
     """Frames and link ↔ obstacle geometry of ``B`` arms at ``angles`` ``(B, N, 2)`` rad."""
+    compiled = kernels.compiled
+    if compiled is None:
+        return _geometry_numpy(angles, constants, obstacles)
+    angles = np.ascontiguousarray(angles, dtype=float)
+    b, n, m = angles.shape[0], angles.shape[1], obstacles.count
+    pose = Geometry(np.empty((b, n, 3, 3)), np.empty((b, n, 3)), np.empty((b, 3)), *np.empty((3, b, n, m)))
+    compiled.geometry(
+        angles,
+        constants.lengths,
+        constants.base_rotation,
+        constants.base_position,
+        obstacles.starts,
+        obstacles.directions,
+        obstacles.radii,
+        obstacles.valid,
+        pose.rotations,
+        pose.origins,
+        pose.end_effector,
+        pose.axis_distance,
+        pose.axis_parameter,
+        pose.core_parameter,
+    )
+    return pose
+
+
+def _geometry_numpy(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles) -> Geometry:
+    """The numpy reference of :func:`geometry`."""
     rotations, origins, ee = frames(angles, constants)
     if obstacles.count == 0:
         b, n = angles.shape[0], angles.shape[1]
@@ -432,6 +469,59 @@ def read(
     """
     if pose is None:
         pose = geometry(angles, constants, obstacles)
+    compiled = kernels.compiled
+    if compiled is None:
+        return _read_numpy(angles, velocities, contacts, goal, constants, obstacles, pose)
+    b, n = angles.shape[0], angles.shape[1]
+    distance, clearance = np.empty((2, b))
+    proximity = np.empty((b, n), dtype=bool)
+    obstacle_point = np.empty((b, n, 3))
+    obstacle_distance = np.empty((b, n))
+    compiled.sense(
+        pose.rotations,
+        pose.origins,
+        pose.end_effector,
+        np.ascontiguousarray(goal, dtype=float),
+        pose.axis_distance,
+        pose.axis_parameter,
+        pose.core_parameter,
+        constants.lengths,
+        constants.radii,
+        constants.sensor_range,
+        obstacles.starts,
+        obstacles.directions,
+        obstacles.radii,
+        distance,
+        proximity,
+        obstacle_point,
+        obstacle_distance,
+        clearance,
+    )
+    return Readings(
+        angles=angles,
+        velocities=velocities,
+        rotations=pose.rotations,
+        origins=pose.origins,
+        end_effector=pose.end_effector,
+        distance=distance,
+        proximity=proximity,
+        obstacle_point=obstacle_point,
+        obstacle_distance=obstacle_distance,
+        clearance=clearance,
+        contacts=contacts,
+    )
+
+
+def _read_numpy(
+    angles: np.ndarray,
+    velocities: np.ndarray,
+    contacts: np.ndarray,
+    goal: np.ndarray,
+    constants: ArmConstants,
+    obstacles: BatchObstacles,
+    pose: Geometry,
+) -> Readings:
+    """The numpy reference of :func:`read` (given the pose)."""
     rotations, origins, ee = pose.rotations, pose.origins, pose.end_effector
     b, n = angles.shape[0], angles.shape[1]
     sensor_range = constants.sensor_range
@@ -470,6 +560,33 @@ def observation_matrix(
     readings: Readings, goal: np.ndarray, healthy: np.ndarray, constants: ArmConstants
 ) -> np.ndarray:
     """``(B, N, OBS_DIM)`` float32 observations, rows laid out as :data:`OBSERVATION_FIELDS`."""
+    compiled = kernels.compiled
+    if compiled is None:
+        return _observation_matrix_numpy(readings, goal, healthy, constants)
+    r = readings
+    contiguous = np.ascontiguousarray
+    obs = np.empty((r.angles.shape[0], constants.num_modules, OBS_DIM), dtype=np.float32)
+    compiled.observations(
+        contiguous(r.rotations, dtype=float),
+        contiguous(r.origins, dtype=float),
+        contiguous(r.end_effector, dtype=float),
+        contiguous(goal, dtype=float),
+        contiguous(r.angles, dtype=float),
+        contiguous(r.velocities, dtype=float),
+        contiguous(r.proximity, dtype=bool),
+        contiguous(r.obstacle_point, dtype=float),
+        contiguous(r.obstacle_distance, dtype=float),
+        contiguous(healthy, dtype=bool),
+        constants.observation_constants,
+        obs,
+    )
+    return obs
+
+
+def _observation_matrix_numpy(
+    readings: Readings, goal: np.ndarray, healthy: np.ndarray, constants: ArmConstants
+) -> np.ndarray:
+    """The numpy reference of :func:`observation_matrix`."""
     r = readings
     points = np.concatenate([r.end_effector[:, None], goal[:, None]], axis=1)  # (B, 2, 3)
     # R_iᵀ (p − o_i) for the end effector and the goal at once: (B, N, 2, 3).

@@ -1,0 +1,409 @@
+/* Compiled kernels of mdc_env.core: the per-step arithmetic of B arms of N modules among M obstacles.
+ *
+ * Every function here has a numpy reference in mdc_env/core.py or mdc_env/actuators.py (the
+ * `_numpy` functions), which it must match to rounding (tests/test_kernels.py). numpy's per-call
+ * cost (about 1 us) dominates the arithmetic on arrays of 2 to 72 numbers, which is why this
+ * exists: one call here replaces 50 to 100 numpy calls.
+ *
+ * Calling convention: every array is a C-contiguous buffer (float64 unless noted: bool is one
+ * byte, observations are float32); outputs are written in place. Shapes follow from the buffer
+ * sizes and are checked against each other. Units are SI (m, rad, s). No -ffast-math: the
+ * results must be reproducible and handle inf (padding obstacles, obstacle-free arms).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+#ifndef M_PI
+#define M_PI 3.14159265358979323846
+#endif
+
+#define MAX_BUFFERS 24
+
+typedef struct {
+    Py_buffer views[MAX_BUFFERS];
+    int count;
+} Buffers;
+
+static void release(Buffers *b) {
+    for (int i = 0; i < b->count; i++) PyBuffer_Release(&b->views[i]);
+    b->count = 0;
+}
+
+/* The item kind of a buffer: 'd' float64, 'f' float32, '?' one-byte bool. */
+static int kind_matches(const Py_buffer *v, char kind) {
+    const char *f = v->format ? v->format : "B";
+    if (*f == '<' || *f == '=' || *f == '@') f++;
+    if (kind == '?') return v->itemsize == 1 && (*f == '?' || *f == 'B' || *f == 'b');
+    return f[0] == kind && f[1] == '\0' && v->itemsize == (kind == 'd' ? 8 : 4);
+}
+
+/* Acquire args[i] as a contiguous buffer of `kind` with `items` elements (items < 0: any count). */
+static void *take(Buffers *b, PyObject *obj, char kind, int writable, Py_ssize_t items, const char *name) {
+    if (b->count >= MAX_BUFFERS) {
+        PyErr_SetString(PyExc_RuntimeError, "too many buffers");
+        return NULL;
+    }
+    Py_buffer *v = &b->views[b->count];
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, v, flags) < 0) {
+        PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous%s array", name, writable ? " writable" : "");
+        return NULL;
+    }
+    b->count++;
+    if (!kind_matches(v, kind)) {
+        PyErr_Format(PyExc_TypeError, "%s must hold %s", name,
+                     kind == 'd' ? "float64" : kind == 'f' ? "float32" : "bool");
+        return NULL;
+    }
+    if (items >= 0 && v->len / v->itemsize != items) {
+        PyErr_Format(PyExc_ValueError, "%s has %zd elements, expected %zd", name, v->len / v->itemsize, items);
+        return NULL;
+    }
+    return v->buf;
+}
+
+static Py_ssize_t items_of(Buffers *b) { return b->views[b->count - 1].len / b->views[b->count - 1].itemsize; }
+
+static int check_nargs(Py_ssize_t nargs, Py_ssize_t expected, const char *name) {
+    if (nargs != expected) {
+        PyErr_Format(PyExc_TypeError, "%s takes %zd arguments, got %zd", name, expected, nargs);
+        return 0;
+    }
+    return 1;
+}
+
+static double clamp01(double x) { return x < 0.0 ? 0.0 : (x > 1.0 ? 1.0 : x); }
+
+/* ---- geometry --------------------------------------------------------------------------------
+ * geometry(angles (B,N,2), lengths (N,), base_rotation (3,3), base_position (3,),
+ *          starts (B,M,3), directions (B,M,3), obstacle_radii (B,M), valid (B,M) bool,
+ *          rotations_out (B,N,3,3), origins_out (B,N,3), end_effector_out (B,3),
+ *          axis_distance_out (B,N,M), s_out (B,N,M), t_out (B,N,M))
+ * Frames F_i = F_{i-1} Trans(0,0,l_{i-1}) Ry(theta_y) Rx(theta_x), and for every link axis and
+ * obstacle core segment the closest points' parameters (Ericson 5.1.9) and the axis to obstacle
+ * surface distance (inf for padding). */
+static void frames_one(const double *q, const double *len, const double *base_r, const double *base_p,
+                       Py_ssize_t n, double *rot, double *org, double *ee) {
+    double parent[9], p[3];
+    memcpy(parent, base_r, sizeof parent);
+    memcpy(p, base_p, sizeof p);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double ca = cos(q[2 * i]), sa = sin(q[2 * i]), cb = cos(q[2 * i + 1]), sb = sin(q[2 * i + 1]);
+        const double local[9] = {cb, sb * sa, sb * ca, 0.0, ca, -sa, -sb, cb * sa, cb * ca};
+        double *r = rot + 9 * i;
+        for (int row = 0; row < 3; row++)
+            for (int col = 0; col < 3; col++)
+                r[3 * row + col] = parent[3 * row] * local[col] + parent[3 * row + 1] * local[3 + col] +
+                                   parent[3 * row + 2] * local[6 + col];
+        double *o = org + 3 * i;
+        o[0] = p[0], o[1] = p[1], o[2] = p[2];
+        p[0] += r[2] * len[i], p[1] += r[5] * len[i], p[2] += r[8] * len[i];
+        memcpy(parent, r, sizeof parent);
+    }
+    ee[0] = p[0], ee[1] = p[1], ee[2] = p[2];
+}
+
+static void segment_gaps_one(const double *rot, const double *org, const double *len, Py_ssize_t n,
+                             const double *starts, const double *dirs, const double *radii, const char *valid,
+                             Py_ssize_t m, double *dist, double *s_out, double *t_out) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double *r = rot + 9 * i, *p1 = org + 3 * i;
+        const double d1[3] = {r[2] * len[i], r[5] * len[i], r[8] * len[i]};
+        const double a = len[i] * len[i];
+        for (Py_ssize_t j = 0; j < m; j++) {
+            const double *p2 = starts + 3 * j, *d2 = dirs + 3 * j;
+            const double w[3] = {p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]};
+            const double e = d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2];
+            const double b = d1[0] * d2[0] + d1[1] * d2[1] + d1[2] * d2[2];
+            const double c = d1[0] * w[0] + d1[1] * w[1] + d1[2] * w[2];
+            const double f = d2[0] * w[0] + d2[1] * w[1] + d2[2] * w[2];
+            const double ae = a * e, denom = ae - b * b;
+            double s = denom > 1e-9 * ae ? (b * f - c * e) / denom : -c / a;
+            s = clamp01(s);
+            double t = e > 0.0 ? clamp01((b * s + f) * (1.0 / e)) : 0.0;
+            s = clamp01((b * t - c) / a);
+            const double g[3] = {w[0] + s * d1[0] - t * d2[0], w[1] + s * d1[1] - t * d2[1],
+                                 w[2] + s * d1[2] - t * d2[2]};
+            const Py_ssize_t k = i * m + j;
+            s_out[k] = s;
+            t_out[k] = t;
+            dist[k] = valid[j] ? sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]) - radii[j] : INFINITY;
+        }
+    }
+}
+
+static PyObject *k_geometry(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 14, "geometry")) return NULL;
+    Buffers bufs = {.count = 0};
+    PyObject *result = NULL;
+    const double *len = take(&bufs, args[1], 'd', 0, -1, "lengths");
+    if (!len) goto done;
+    const Py_ssize_t n = items_of(&bufs);
+    const double *q = take(&bufs, args[0], 'd', 0, -1, "angles");
+    if (!q) goto done;
+    const Py_ssize_t nb = n ? items_of(&bufs) / (2 * n) : 0;
+    if (nb * 2 * n != items_of(&bufs)) {
+        PyErr_SetString(PyExc_ValueError, "angles must have shape (B, N, 2)");
+        goto done;
+    }
+    const double *base_r = take(&bufs, args[2], 'd', 0, 9, "base_rotation");
+    const double *base_p = base_r ? take(&bufs, args[3], 'd', 0, 3, "base_position") : NULL;
+    const double *radii = base_p ? take(&bufs, args[6], 'd', 0, -1, "obstacle_radii") : NULL;
+    if (!radii) goto done;
+    const Py_ssize_t m = nb ? items_of(&bufs) / nb : 0;
+    if (m * nb != items_of(&bufs)) {
+        PyErr_SetString(PyExc_ValueError, "obstacle_radii must have shape (B, M)");
+        goto done;
+    }
+    const double *starts = take(&bufs, args[4], 'd', 0, nb * m * 3, "starts");
+    const double *dirs = starts ? take(&bufs, args[5], 'd', 0, nb * m * 3, "directions") : NULL;
+    const char *valid = dirs ? take(&bufs, args[7], '?', 0, nb * m, "valid") : NULL;
+    double *rot = valid ? take(&bufs, args[8], 'd', 1, nb * n * 9, "rotations_out") : NULL;
+    double *org = rot ? take(&bufs, args[9], 'd', 1, nb * n * 3, "origins_out") : NULL;
+    double *ee = org ? take(&bufs, args[10], 'd', 1, nb * 3, "end_effector_out") : NULL;
+    double *dist = ee ? take(&bufs, args[11], 'd', 1, nb * n * m, "axis_distance_out") : NULL;
+    double *s = dist ? take(&bufs, args[12], 'd', 1, nb * n * m, "s_out") : NULL;
+    double *t = s ? take(&bufs, args[13], 'd', 1, nb * n * m, "t_out") : NULL;
+    if (!t) goto done;
+    for (Py_ssize_t k = 0; k < nb; k++) {
+        frames_one(q + 2 * n * k, len, base_r, base_p, n, rot + 9 * n * k, org + 3 * n * k, ee + 3 * k);
+        segment_gaps_one(rot + 9 * n * k, org + 3 * n * k, len, n, starts + 3 * m * k, dirs + 3 * m * k,
+                         radii + m * k, valid + m * k, m, dist + n * m * k, s + n * m * k, t + n * m * k);
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&bufs);
+    return result;
+}
+
+/* ---- sense -----------------------------------------------------------------------------------
+ * sense(rotations (B,N,3,3), origins (B,N,3), end_effector (B,3), goal (B,3), axis_distance (B,N,M),
+ *       s (B,N,M), t (B,N,M), lengths (N,), link_radii (N,), sensor_range (N,),
+ *       starts (B,M,3), directions (B,M,3), obstacle_radii (B,M),
+ *       distance_out (B,), proximity_out (B,N) bool, obstacle_point_out (B,N,3),
+ *       obstacle_distance_out (B,N), clearance_out (B,))
+ * The proximity sensors: each link's nearest obstacle (first of equals, as numpy's argmin), whether
+ * it is within the sensor range, its surface point in the module's frame, and the arm's clearance. */
+static PyObject *k_sense(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 18, "sense")) return NULL;
+    Buffers bufs = {.count = 0};
+    PyObject *result = NULL;
+    const double *len = take(&bufs, args[7], 'd', 0, -1, "lengths");
+    if (!len) goto done;
+    const Py_ssize_t n = items_of(&bufs);
+    const double *ee = take(&bufs, args[2], 'd', 0, -1, "end_effector");
+    if (!ee) goto done;
+    const Py_ssize_t nb = items_of(&bufs) / 3;
+    const double *radii = take(&bufs, args[12], 'd', 0, -1, "obstacle_radii");
+    if (!radii) goto done;
+    const Py_ssize_t m = nb ? items_of(&bufs) / nb : 0;
+    if (m * nb != items_of(&bufs)) {
+        PyErr_SetString(PyExc_ValueError, "obstacle_radii must have shape (B, M)");
+        goto done;
+    }
+    const double *rot = take(&bufs, args[0], 'd', 0, nb * n * 9, "rotations");
+    const double *org = rot ? take(&bufs, args[1], 'd', 0, nb * n * 3, "origins") : NULL;
+    const double *goal = org ? take(&bufs, args[3], 'd', 0, nb * 3, "goal") : NULL;
+    const double *dist = goal ? take(&bufs, args[4], 'd', 0, nb * n * m, "axis_distance") : NULL;
+    const double *sp = dist ? take(&bufs, args[5], 'd', 0, nb * n * m, "s") : NULL;
+    const double *tp = sp ? take(&bufs, args[6], 'd', 0, nb * n * m, "t") : NULL;
+    const double *link_r = tp ? take(&bufs, args[8], 'd', 0, n, "link_radii") : NULL;
+    const double *range = link_r ? take(&bufs, args[9], 'd', 0, n, "sensor_range") : NULL;
+    const double *starts = range ? take(&bufs, args[10], 'd', 0, nb * m * 3, "starts") : NULL;
+    const double *dirs = starts ? take(&bufs, args[11], 'd', 0, nb * m * 3, "directions") : NULL;
+    double *distance = dirs ? take(&bufs, args[13], 'd', 1, nb, "distance_out") : NULL;
+    char *prox = distance ? take(&bufs, args[14], '?', 1, nb * n, "proximity_out") : NULL;
+    double *point = prox ? take(&bufs, args[15], 'd', 1, nb * n * 3, "obstacle_point_out") : NULL;
+    double *odist = point ? take(&bufs, args[16], 'd', 1, nb * n, "obstacle_distance_out") : NULL;
+    double *clear = odist ? take(&bufs, args[17], 'd', 1, nb, "clearance_out") : NULL;
+    if (!clear) goto done;
+    for (Py_ssize_t k = 0; k < nb; k++) {
+        const double *e = ee + 3 * k, *g = goal + 3 * k;
+        const double dx = g[0] - e[0], dy = g[1] - e[1], dz = g[2] - e[2];
+        distance[k] = sqrt(dx * dx + dy * dy + dz * dz);
+        double clearance = INFINITY;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const Py_ssize_t link = k * n + i;
+            const double *row = dist + link * m;
+            Py_ssize_t best = 0;
+            double nearest = m ? row[0] : INFINITY;
+            for (Py_ssize_t j = 1; j < m; j++)
+                if (row[j] < nearest) nearest = row[j], best = j;
+            const int firing = nearest <= range[i];
+            prox[link] = (char)firing;
+            odist[link] = nearest < 0.0 ? 0.0 : (nearest > range[i] ? range[i] : nearest);
+            const double gap = nearest - link_r[i];
+            if (gap < clearance) clearance = gap;
+            double *out = point + 3 * link;
+            out[0] = out[1] = out[2] = 0.0;
+            if (!firing) continue;
+            const double *r = rot + 9 * link, *o = org + 3 * link;
+            const double s = sp[link * m + best], t = tp[link * m + best], ls = len[i] * s;
+            const double *p2 = starts + 3 * (k * m + best), *d2 = dirs + 3 * (k * m + best);
+            double core[3], towards[3];
+            for (int x = 0; x < 3; x++) {
+                core[x] = p2[x] + d2[x] * t;
+                towards[x] = o[x] + r[3 * x + 2] * ls - core[x];
+            }
+            double norm = sqrt(towards[0] * towards[0] + towards[1] * towards[1] + towards[2] * towards[2]);
+            const double scale = radii[k * m + best] / (norm > 1e-12 ? norm : 1e-12);
+            double rel[3];
+            for (int x = 0; x < 3; x++) rel[x] = core[x] + towards[x] * scale - o[x];
+            /* R_i^T (surface - o_i) */
+            for (int col = 0; col < 3; col++) out[col] = rel[0] * r[col] + rel[1] * r[3 + col] + rel[2] * r[6 + col];
+        }
+        clear[k] = clearance;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&bufs);
+    return result;
+}
+
+/* ---- observations ----------------------------------------------------------------------------
+ * observations(rotations (B,N,3,3), origins (B,N,3), end_effector (B,3), goal (B,3), angles (B,N,2),
+ *              velocities (B,N,2), proximity (B,N) bool, obstacle_point (B,N,3),
+ *              obstacle_distance (B,N), healthy (B,N) bool, constants (N,D) float32, out (B,N,D) float32)
+ * Every agent's row as mdc_env.core.OBSERVATION_FIELDS (D = 18); `constants` carries the fields
+ * that never change (hops, link length). */
+#define OBS_DIM 18
+
+static double wrap_angle(double a) {
+    if (fabs(a) <= M_PI) return a;
+    /* numpy.remainder(a + pi, 2 pi) - pi: the remainder takes the divisor's sign. */
+    double r = fmod(a + M_PI, 2.0 * M_PI);
+    if (r < 0.0) r += 2.0 * M_PI;
+    return r - M_PI;
+}
+
+static PyObject *k_observations(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 12, "observations")) return NULL;
+    Buffers bufs = {.count = 0};
+    PyObject *result = NULL;
+    const float *constants = take(&bufs, args[10], 'f', 0, -1, "constants");
+    if (!constants) goto done;
+    const Py_ssize_t n = items_of(&bufs) / OBS_DIM;
+    if (n * OBS_DIM != items_of(&bufs)) {
+        PyErr_SetString(PyExc_ValueError, "constants must have shape (N, 18)");
+        goto done;
+    }
+    const double *ee = take(&bufs, args[2], 'd', 0, -1, "end_effector");
+    if (!ee) goto done;
+    const Py_ssize_t nb = items_of(&bufs) / 3;
+    const double *rot = take(&bufs, args[0], 'd', 0, nb * n * 9, "rotations");
+    const double *org = rot ? take(&bufs, args[1], 'd', 0, nb * n * 3, "origins") : NULL;
+    const double *goal = org ? take(&bufs, args[3], 'd', 0, nb * 3, "goal") : NULL;
+    const double *q = goal ? take(&bufs, args[4], 'd', 0, nb * n * 2, "angles") : NULL;
+    const double *qd = q ? take(&bufs, args[5], 'd', 0, nb * n * 2, "velocities") : NULL;
+    const char *prox = qd ? take(&bufs, args[6], '?', 0, nb * n, "proximity") : NULL;
+    const double *point = prox ? take(&bufs, args[7], 'd', 0, nb * n * 3, "obstacle_point") : NULL;
+    const double *odist = point ? take(&bufs, args[8], 'd', 0, nb * n, "obstacle_distance") : NULL;
+    const char *healthy = odist ? take(&bufs, args[9], '?', 0, nb * n, "healthy") : NULL;
+    float *out = healthy ? take(&bufs, args[11], 'f', 1, nb * n * OBS_DIM, "out") : NULL;
+    if (!out) goto done;
+    for (Py_ssize_t k = 0; k < nb; k++) {
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const Py_ssize_t link = k * n + i;
+            const double *r = rot + 9 * link, *o = org + 3 * link;
+            float *row = out + OBS_DIM * link;
+            memcpy(row, constants + OBS_DIM * i, OBS_DIM * sizeof(float));
+            const double *targets[2] = {ee + 3 * k, goal + 3 * k};
+            for (int p = 0; p < 2; p++) {
+                const double rel[3] = {targets[p][0] - o[0], targets[p][1] - o[1], targets[p][2] - o[2]};
+                for (int col = 0; col < 3; col++)
+                    row[3 * p + col] = (float)(rel[0] * r[col] + rel[1] * r[3 + col] + rel[2] * r[6 + col]);
+            }
+            row[6] = (float)wrap_angle(q[2 * link]);
+            row[7] = (float)wrap_angle(q[2 * link + 1]);
+            row[8] = (float)qd[2 * link];
+            row[9] = (float)qd[2 * link + 1];
+            row[10] = prox[link] ? 1.0f : 0.0f;
+            row[11] = (float)point[3 * link];
+            row[12] = (float)point[3 * link + 1];
+            row[13] = (float)point[3 * link + 2];
+            row[14] = (float)odist[link];
+            row[15] = healthy[link] ? 1.0f : 0.0f;
+        }
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&bufs);
+    return result;
+}
+
+/* ---- limit_velocity --------------------------------------------------------------------------
+ * limit_velocity(target (B,N,2), q (B,N,2), qd (B,N,2), joint_limit (N,), max_velocity (N,),
+ *                max_acceleration (N,), dt, healthy (B,N) bool or None, out (B,N,2))
+ * mdc_env.actuators.limit_velocity for per-module limits: speed, acceleration, then the exact
+ * discrete braking distance to either stop (the range limit wins); failed modules get 0. */
+static double braking_speed(double room, double a_max, double dt) {
+    const double h = a_max * dt;
+    if (room < 0.0) room = 0.0;
+    const double m = floor((sqrt(1.0 + 8.0 * room / (dt * h)) - 1.0) / 2.0);
+    return (room / dt + h * m * (m + 1.0) / 2.0) / (m + 1.0);
+}
+
+static PyObject *k_limit_velocity(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 9, "limit_velocity")) return NULL;
+    Buffers bufs = {.count = 0};
+    PyObject *result = NULL;
+    const double dt = PyFloat_AsDouble(args[6]);
+    if (dt == -1.0 && PyErr_Occurred()) return NULL;
+    const double *limit = take(&bufs, args[3], 'd', 0, -1, "joint_limit");
+    if (!limit) goto done;
+    const Py_ssize_t n = items_of(&bufs);
+    const double *target = take(&bufs, args[0], 'd', 0, -1, "target");
+    if (!target) goto done;
+    const Py_ssize_t nb = n ? items_of(&bufs) / (2 * n) : 0;
+    if (nb * 2 * n != items_of(&bufs)) {
+        PyErr_SetString(PyExc_ValueError, "target must have shape (B, N, 2)");
+        goto done;
+    }
+    const double *q = take(&bufs, args[1], 'd', 0, nb * n * 2, "q");
+    const double *qd = q ? take(&bufs, args[2], 'd', 0, nb * n * 2, "qd") : NULL;
+    const double *vmax = qd ? take(&bufs, args[4], 'd', 0, n, "max_velocity") : NULL;
+    const double *amax = vmax ? take(&bufs, args[5], 'd', 0, n, "max_acceleration") : NULL;
+    if (!amax) goto done;
+    const char *healthy = NULL;
+    if (args[7] != Py_None && !(healthy = take(&bufs, args[7], '?', 0, nb * n, "healthy"))) goto done;
+    double *out = take(&bufs, args[8], 'd', 1, nb * n * 2, "out");
+    if (!out) goto done;
+    for (Py_ssize_t k = 0; k < nb * n; k++) {
+        const Py_ssize_t i = k % n;
+        for (int j = 0; j < 2; j++) {
+            const Py_ssize_t x = 2 * k + j;
+            double v = target[x];
+            v = v < -vmax[i] ? -vmax[i] : (v > vmax[i] ? vmax[i] : v);
+            const double dv = amax[i] * dt;
+            v = v < qd[x] - dv ? qd[x] - dv : v;
+            v = v > qd[x] + dv ? qd[x] + dv : v;
+            const double up = braking_speed(limit[i] - q[x], amax[i], dt);
+            const double down = braking_speed(limit[i] + q[x], amax[i], dt);
+            v = fmin(v, up > 0.0 ? up : 0.0);
+            v = fmax(v, -(down > 0.0 ? down : 0.0));
+            out[x] = (healthy && !healthy[k]) ? 0.0 : v;
+        }
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&bufs);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"geometry", (PyCFunction)(void (*)(void))k_geometry, METH_FASTCALL, "Frames and link/obstacle geometry."},
+    {"sense", (PyCFunction)(void (*)(void))k_sense, METH_FASTCALL, "Proximity sensing, distance, clearance."},
+    {"observations", (PyCFunction)(void (*)(void))k_observations, METH_FASTCALL, "Agents' observations."},
+    {"limit_velocity", (PyCFunction)(void (*)(void))k_limit_velocity, METH_FASTCALL, "Actuator limits."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "mdc_env._kernels",
+    "Compiled kernels of mdc_env.core (numpy references in mdc_env.core and mdc_env.actuators).", -1, methods,
+    NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }

@@ -1,0 +1,158 @@
+"""The compiled kernels agree with their numpy references, and reject malformed buffers instead of crashing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import mdc_env
+from baselines.mdc import MDCController
+from mdc_env import actuators, core, kernels
+from mdc_env.arm import SIMULATION_MODULE, ArmSpec
+from mdc_env.obstacles import Bar, Sphere
+
+compiled = kernels.compiled
+OBSTACLES = [
+    Bar(start=(0.1, -0.3, 0.2), end=(0.1, 0.3, 0.2), radius=0.02),
+    Sphere(center=(0.0, 0.05, 0.3), radius=0.04),  # zero-length core segment
+    Bar(start=(-0.2, 0.0, 0.0), end=(-0.2, 0.0, 0.6), radius=0.01),  # parallel to a straight arm
+]
+
+
+def _arm(num_modules: int = 6) -> ArmSpec:
+    return ArmSpec(modules=(SIMULATION_MODULE,) * num_modules)
+
+
+def _batch(rng: np.random.Generator, arms: int, num_modules: int = 6):
+    """Random poses among padded obstacle lists: arms with all three obstacles (arm 0), none (1), one, two, …"""
+    lists = [OBSTACLES[: (k + 3) % 4] for k in range(arms)]
+    angles = rng.uniform(-1.5, 1.5, (arms, num_modules, 2))
+    angles[0] = 0.0  # straight up: every link parallel to the vertical bar
+    return angles, core.BatchObstacles.from_lists(lists, count=3)
+
+
+def test_compiled_kernels_are_built_by_the_install():
+    assert compiled is not None, "pip install -e . must compile mdc_env._kernels (a C compiler is required)"
+
+
+@pytest.fixture
+def numpy_reference(monkeypatch):
+    """Runs the code under test on the numpy references."""
+
+    def use() -> None:
+        monkeypatch.setattr(kernels, "compiled", None)
+
+    return use
+
+
+@pytest.mark.parametrize("arms", [1, 7, 40])
+def test_compiled_geometry_and_readings_equal_the_numpy_reference(arms, numpy_reference):
+    rng = np.random.default_rng(arms)
+    constants = core.ArmConstants.from_arm(_arm())
+    angles, obstacles = _batch(rng, arms)
+    velocities = rng.normal(size=angles.shape)
+    contacts = rng.integers(0, 2, (arms, 6))
+    goal = rng.uniform(-0.5, 0.5, (arms, 3))
+    fast = core.read(angles, velocities, contacts, goal, constants, obstacles)
+    fast_pose = core.geometry(angles, constants, obstacles)
+    numpy_reference()
+    ref = core.read(angles, velocities, contacts, goal, constants, obstacles)
+    ref_pose = core.geometry(angles, constants, obstacles)
+    for name in ("rotations", "origins", "end_effector", "axis_distance"):
+        np.testing.assert_allclose(getattr(fast_pose, name), getattr(ref_pose, name), atol=1e-9, err_msg=name)
+    # Closest-point parameters are unique except for parallel pairs (the straight arm 0).
+    for name in ("axis_parameter", "core_parameter"):
+        np.testing.assert_allclose(getattr(fast_pose, name)[1:], getattr(ref_pose, name)[1:], atol=1e-7)
+    assert fast.proximity[0].any() and not fast.proximity.all(), "the batch must exercise both sensor states"
+    np.testing.assert_array_equal(fast.proximity, ref.proximity)
+    for name in ("distance", "obstacle_distance", "clearance"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), atol=1e-9, err_msg=name)
+    np.testing.assert_allclose(fast.obstacle_point[1:], ref.obstacle_point[1:], atol=1e-7)
+    assert np.isinf(fast.clearance[1::4]).all(), "obstacle-free arms have infinite clearance"
+
+
+def test_compiled_readings_without_obstacles_equal_the_numpy_reference(numpy_reference):
+    rng = np.random.default_rng(3)
+    constants = core.ArmConstants.from_arm(_arm(4))
+    angles = rng.uniform(-3.0, 3.0, (5, 4, 2))
+    obstacles = core.BatchObstacles.from_lists([()] * 5)
+    goal = rng.uniform(-0.5, 0.5, (5, 3))
+    fast = core.read(angles, angles, np.zeros((5, 4)), goal, constants, obstacles)
+    numpy_reference()
+    ref = core.read(angles, angles, np.zeros((5, 4)), goal, constants, obstacles)
+    assert not fast.proximity.any() and np.isinf(fast.clearance).all()
+    np.testing.assert_allclose(fast.obstacle_distance, ref.obstacle_distance)
+    np.testing.assert_allclose(fast.end_effector, ref.end_effector, atol=1e-12)
+
+
+def test_compiled_observations_equal_the_numpy_reference_with_angles_wrapped(numpy_reference):
+    rng = np.random.default_rng(4)
+    constants = core.ArmConstants.from_arm(_arm())
+    angles, obstacles = _batch(rng, 9)
+    angles[3, 2] = (math.pi + 1e-9, -math.pi - 0.3)  # past the ±π stops: wrapped into the space
+    readings = core.read(angles, rng.normal(size=angles.shape), np.zeros((9, 6)), np.ones((9, 3)), constants, obstacles)
+    healthy = rng.uniform(size=(9, 6)) > 0.3
+    fast = core.observation_matrix(readings, np.ones((9, 3)), healthy, constants)
+    numpy_reference()
+    ref = core.observation_matrix(readings, np.ones((9, 3)), healthy, constants)
+    assert fast.dtype == ref.dtype == np.float32
+    np.testing.assert_allclose(fast[1:], ref[1:], atol=1e-6)
+    np.testing.assert_allclose(fast[0, :, :11], ref[0, :, :11], atol=1e-6)  # arm 0: parallel sensed points
+    assert np.abs(fast[..., core.OBS["joint_angles"]]).max() <= np.float32(math.pi)
+
+
+@pytest.mark.parametrize("with_health", [True, False])
+def test_compiled_actuator_limits_equal_the_numpy_reference(with_health, numpy_reference):
+    rng = np.random.default_rng(5)
+    constants = core.ArmConstants.from_arm(_arm())
+    shape = (64, 6, 2)
+    target = rng.uniform(-6.0, 6.0, shape)
+    q = rng.uniform(-1.2, 1.2, shape) * math.pi  # some beyond the range (after a contact)
+    qd = rng.uniform(-4.0, 4.0, shape)
+    healthy = rng.uniform(size=shape[:-1]) > 0.2 if with_health else None
+    args = (target, q, qd, constants.joint_limit, constants.max_velocity, constants.max_acceleration, 0.1, healthy)
+    fast = actuators.limit_velocity(*args)
+    numpy_reference()
+    ref = actuators.limit_velocity(*args)
+    np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12)
+
+
+def test_mdc_paths_with_compiled_kernels_equal_the_numpy_reference(numpy_reference):
+    def path() -> np.ndarray:
+        env = mdc_env.parallel_env(scenario="paper_two_bars", backend="kinematic", max_cycles=120)
+        controller = MDCController()
+        observations, _ = env.reset(seed=0)
+        points = []
+        while env.agents:
+            observations, _, _, _, infos = env.step(controller.act(observations))
+            points.append(infos["module_0"]["end_effector"])
+        env.close()
+        return np.array(points)
+
+    fast = path()
+    numpy_reference()
+    np.testing.assert_allclose(fast, path(), atol=1e-9)
+
+
+@pytest.mark.skipif(compiled is None, reason="kernels not built")
+def test_compiled_kernels_reject_malformed_buffers():
+    constants = core.ArmConstants.from_arm(_arm(2))
+    angles = np.zeros((1, 2, 2))
+    outputs = [np.empty((1, 2, 3, 3)), np.empty((1, 2, 3)), np.empty((1, 3)), *np.empty((3, 1, 2, 0))]
+    geometry_args = [angles, constants.lengths, constants.base_rotation, constants.base_position]
+    obstacle_args = [np.empty((1, 0, 3)), np.empty((1, 0, 3)), np.empty((1, 0)), np.empty((1, 0), dtype=bool)]
+    compiled.geometry(*geometry_args, *obstacle_args, *outputs)  # well-formed: no error
+    with pytest.raises(TypeError, match="float64"):
+        compiled.geometry(angles.astype(np.float32), *geometry_args[1:], *obstacle_args, *outputs)
+    with pytest.raises(ValueError, match="rotations_out"):
+        compiled.geometry(*geometry_args, *obstacle_args, np.empty((1, 1, 3, 3)), *outputs[1:])
+    with pytest.raises(TypeError, match="contiguous"):
+        compiled.geometry(np.zeros((1, 2, 4))[..., ::2], *geometry_args[1:], *obstacle_args, *outputs)
+    with pytest.raises(TypeError, match="takes 14 arguments"):
+        compiled.geometry(*geometry_args)
+    read_only = np.empty((1, 3))
+    read_only.flags.writeable = False
+    with pytest.raises(TypeError, match="writable"):
+        compiled.geometry(*geometry_args, *obstacle_args, outputs[0], outputs[1], read_only, *outputs[3:])
