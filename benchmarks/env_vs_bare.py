@@ -5,11 +5,12 @@ out here with raw pybullet calls on the same world (built by the same backend, s
 arm, obstacles, solver and time step are identical): one motor command for all
 joints, ``k`` physics substeps, joint and link state reads, one closest-points query
 per obstacle (the proximity sensors) and a contact query after every substep. It replays exactly the
-joint velocities the env commanded, so both do the same physics. The env in addition
+joint velocities the env commanded, with the solver settings the env used at each step,
+so both do the same physics. The env in addition
 parses the action dict, applies the actuator limits, computes kinematics, proximity,
 observations, reward and infos.
 
-Run: ``python benchmarks/env_vs_bare.py`` (≈ 30 s). Prints µs per step of both, the
+Run: ``python -m benchmarks.env_vs_bare`` (≈ 30 s). Prints µs per step of both, the
 ratio and the env's Python overhead, for several substep counts.
 """
 
@@ -22,6 +23,7 @@ import pybullet
 
 import mdc_env
 from benchmarks._timing import interleaved, per_unit, print_machine
+from mdc_env.sim.pybullet import _GLOBAL_CFM
 
 SCENARIO = "paper_two_bars"
 
@@ -38,14 +40,16 @@ def _env(physics_dt: float):
     return mdc_env.parallel_env(scenario=SCENARIO, physics_dt=physics_dt, max_cycles=10**9, terminate_on_success=False)
 
 
-def _commanded_velocities(physics_dt: float, actions) -> list[list[float]]:
-    """The joint velocities the env's actuator model commands for ``actions`` (what the bare loop replays)."""
+def _commanded_velocities(physics_dt: float, actions) -> list[tuple[list[float], float]]:
+    """Per step, the joint velocities the env's actuator model commanded for ``actions`` and the
+    solver's constraint mixing (CFM) it stepped with: what the bare loop replays."""
     env = _env(physics_dt)
     env.reset(seed=0)
     out = []
     for act in actions:
         env.step(act)
-        out.append(env._sim.joint_state()[1].reshape(-1).tolist())
+        cfm = _GLOBAL_CFM if env._sim._regularized else 0.0  # PyBullet does not report it back
+        out.append((env._sim.joint_state()[1].reshape(-1).tolist(), cfm))
     env.close()
     return out
 
@@ -82,9 +86,13 @@ def bare_case(physics_dt: float, actions):
 
     def run() -> float:
         sim.set_joint_state(start, np.zeros_like(start))
+        state = {"cfm": None}
 
         def work() -> int:
-            for v in velocities:
+            for v, cfm in velocities:
+                if cfm != state["cfm"]:  # the same solver settings as the env, changed when the env changed them
+                    pybullet.setPhysicsEngineParameter(globalCFM=cfm, physicsClientId=cid)
+                    state["cfm"] = cfm
                 pybullet.setJointMotorControlArray(
                     arm_id, joints, pybullet.VELOCITY_CONTROL, targetVelocities=v, forces=torques, physicsClientId=cid
                 )

@@ -31,11 +31,12 @@ static void release(Buffers *b) {
     b->count = 0;
 }
 
-/* The item kind of a buffer: 'd' float64, 'f' float32, '?' one-byte bool. */
+/* The item kind of a buffer: 'd' float64, 'f' float32, '?' one-byte bool, 'q' int64. */
 static int kind_matches(const Py_buffer *v, char kind) {
     const char *f = v->format ? v->format : "B";
     if (*f == '<' || *f == '=' || *f == '@') f++;
     if (kind == '?') return v->itemsize == 1 && (*f == '?' || *f == 'B' || *f == 'b');
+    if (kind == 'q') return v->itemsize == 8 && (*f == 'q' || *f == 'l') && f[1] == '\0';
     return f[0] == kind && f[1] == '\0' && v->itemsize == (kind == 'd' ? 8 : 4);
 }
 
@@ -54,7 +55,7 @@ static void *take(Buffers *b, PyObject *obj, char kind, int writable, Py_ssize_t
     b->count++;
     if (!kind_matches(v, kind)) {
         PyErr_Format(PyExc_TypeError, "%s must hold %s", name,
-                     kind == 'd' ? "float64" : kind == 'f' ? "float32" : "bool");
+                     kind == 'd' ? "float64" : kind == 'f' ? "float32" : kind == 'q' ? "int64" : "bool");
         return NULL;
     }
     if (items >= 0 && v->len / v->itemsize != items) {
@@ -392,11 +393,115 @@ done:
     return result;
 }
 
+/* ---- reward ----------------------------------------------------------------------------------
+ * reward(previous_distance (B,), distance (B,), contacts (B,N) int64, command (B,N,2),
+ *        w_progress, w_success, w_collision, w_action, success_tolerance,
+ *        terms_out (B,4), reward_out (B,), success_out (B,) bool)
+ * mdc_env.core.reward_terms: terms (progress, success, collision, action) and their sum. */
+static PyObject *k_reward(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 12, "reward")) return NULL;
+    double w[5];
+    for (int i = 0; i < 5; i++) {
+        w[i] = PyFloat_AsDouble(args[4 + i]);
+        if (w[i] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    Buffers bufs = {.count = 0};
+    PyObject *result = NULL;
+    const double *distance = take(&bufs, args[1], 'd', 0, -1, "distance");
+    if (!distance) goto done;
+    const Py_ssize_t nb = items_of(&bufs);
+    const long long *contacts = take(&bufs, args[2], 'q', 0, -1, "contacts");
+    if (!contacts) goto done;
+    const Py_ssize_t n = nb ? items_of(&bufs) / nb : 0;
+    if (n * nb != items_of(&bufs)) {
+        PyErr_SetString(PyExc_ValueError, "contacts must have shape (B, N)");
+        goto done;
+    }
+    const double *previous = take(&bufs, args[0], 'd', 0, nb, "previous_distance");
+    const double *command = previous ? take(&bufs, args[3], 'd', 0, nb * n * 2, "command") : NULL;
+    double *terms = command ? take(&bufs, args[9], 'd', 1, nb * 4, "terms_out") : NULL;
+    double *reward = terms ? take(&bufs, args[10], 'd', 1, nb, "reward_out") : NULL;
+    char *success = reward ? take(&bufs, args[11], '?', 1, nb, "success_out") : NULL;
+    if (!success) goto done;
+    for (Py_ssize_t k = 0; k < nb; k++) {
+        long long touched = 0;
+        double squared = 0.0;
+        for (Py_ssize_t i = 0; i < n; i++) touched += contacts[k * n + i];
+        for (Py_ssize_t x = 0; x < 2 * n; x++) squared += command[2 * n * k + x] * command[2 * n * k + x];
+        const int ok = distance[k] <= w[4];
+        double *t = terms + 4 * k;
+        t[0] = w[0] * (previous[k] - distance[k]);
+        t[1] = w[1] * (double)ok;
+        t[2] = -w[2] * (double)touched;
+        t[3] = -w[3] * (n ? squared / (double)(2 * n) : 0.0);
+        reward[k] = t[0] + t[1] + t[2] + t[3];
+        success[k] = (char)ok;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&bufs);
+    return result;
+}
+
+/* ---- gather_actions --------------------------------------------------------------------------
+ * gather_actions(actions dict, agents list, out (N,2)) -> bool
+ * The fast path of parsing a parallel env's action dict: True (and `out` filled, clipped to
+ * [-1, 1]) when the dict holds exactly `agents`, each a float32/float64 array of shape (2,) with
+ * finite values; False otherwise, and the caller's general parser gives the precise error. */
+static PyObject *k_gather_actions(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 3, "gather_actions")) return NULL;
+    PyObject *actions = args[0], *agents = args[1];
+    if (!PyDict_Check(actions) || !PyList_Check(agents)) Py_RETURN_FALSE;
+    const Py_ssize_t n = PyList_GET_SIZE(agents);
+    if (PyDict_GET_SIZE(actions) != n) Py_RETURN_FALSE;
+    Buffers bufs = {.count = 0};
+    double *out = take(&bufs, args[2], 'd', 1, 2 * n, "out");
+    if (!out) {
+        release(&bufs);
+        return NULL;
+    }
+    int ok = 1;
+    for (Py_ssize_t i = 0; i < n && ok; i++) {
+        PyObject *value = PyDict_GetItemWithError(actions, PyList_GET_ITEM(agents, i));
+        if (value == NULL) {
+            if (PyErr_Occurred()) {
+                release(&bufs);
+                return NULL;
+            }
+            ok = 0;
+            break;
+        }
+        Py_buffer v;
+        if (!PyObject_CheckBuffer(value) || PyObject_GetBuffer(value, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+            PyErr_Clear();
+            ok = 0;
+            break;
+        }
+        double x[2] = {0.0, 0.0};
+        if (v.ndim == 1 && v.shape[0] == 2 && kind_matches(&v, 'd')) {
+            x[0] = ((const double *)v.buf)[0], x[1] = ((const double *)v.buf)[1];
+        } else if (v.ndim == 1 && v.shape[0] == 2 && kind_matches(&v, 'f')) {
+            x[0] = ((const float *)v.buf)[0], x[1] = ((const float *)v.buf)[1];
+        } else {
+            ok = 0;
+        }
+        PyBuffer_Release(&v);
+        for (int j = 0; j < 2 && ok; j++) {
+            if (!isfinite(x[j])) ok = 0;
+            out[2 * i + j] = x[j] < -1.0 ? -1.0 : (x[j] > 1.0 ? 1.0 : x[j]);
+        }
+    }
+    release(&bufs);
+    return PyBool_FromLong(ok);
+}
+
 static PyMethodDef methods[] = {
     {"geometry", (PyCFunction)(void (*)(void))k_geometry, METH_FASTCALL, "Frames and link/obstacle geometry."},
     {"sense", (PyCFunction)(void (*)(void))k_sense, METH_FASTCALL, "Proximity sensing, distance, clearance."},
     {"observations", (PyCFunction)(void (*)(void))k_observations, METH_FASTCALL, "Agents' observations."},
     {"limit_velocity", (PyCFunction)(void (*)(void))k_limit_velocity, METH_FASTCALL, "Actuator limits."},
+    {"reward", (PyCFunction)(void (*)(void))k_reward, METH_FASTCALL, "Team reward terms."},
+    {"gather_actions", (PyCFunction)(void (*)(void))k_gather_actions, METH_FASTCALL, "Action dict to array."},
     {NULL, NULL, 0, NULL},
 };
 

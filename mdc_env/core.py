@@ -621,6 +621,41 @@ def reward_terms(
     success)``: each term ``(B,)`` (see :data:`DEFAULT_REWARD_WEIGHTS`), their sum and
     the ``(B,)`` success flags (end effector within ``success_tolerance`` m of the goal).
     """
+    compiled = kernels.compiled
+    if compiled is not None:
+        b = readings.distance.shape[0]
+        terms_out, reward = np.empty((b, 4)), np.empty(b)
+        success = np.empty(b, dtype=bool)
+        compiled.reward(
+            np.ascontiguousarray(previous_distance, dtype=float),
+            readings.distance,
+            np.ascontiguousarray(readings.contacts, dtype=np.int64),
+            np.ascontiguousarray(command, dtype=float),
+            float(weights["progress"]),
+            float(weights["success"]),
+            float(weights["collision"]),
+            float(weights["action"]),
+            float(success_tolerance),
+            terms_out,
+            reward,
+            success,
+        )
+        return dict(zip(_REWARD_TERMS, terms_out.T, strict=True)), reward, success
+    return _reward_terms_numpy(previous_distance, readings, command, weights, success_tolerance)
+
+
+#: The order of the reward terms in the compiled kernel's output.
+_REWARD_TERMS = ("progress", "success", "collision", "action")
+
+
+def _reward_terms_numpy(
+    previous_distance: np.ndarray,
+    readings: Readings,
+    command: np.ndarray,
+    weights: Mapping[str, float],
+    success_tolerance: float,
+) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """The numpy reference of :func:`reward_terms`."""
     success = readings.distance <= success_tolerance
     squared = command * command
     terms = {

@@ -15,7 +15,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from mdc_env import core
+from mdc_env import core, kernels
 from mdc_env.actuators import limit_velocity
 from mdc_env.arm import ArmSpec, ModuleSpec
 from mdc_env.core import DEFAULT_REWARD_WEIGHTS, OBS, OBS_DIM, OBSERVATION_FIELDS, ArmConstants, BatchObstacles
@@ -447,6 +447,12 @@ class ModularArmEnv(ParallelEnv):
             raise EnvStateError("the episode has ended; call reset() before step()")
 
     def _parse_actions(self, actions: Mapping[str, Any]) -> np.ndarray:
+        compiled = kernels.compiled
+        if compiled is not None:
+            # Fast path (a dict of finite float arrays of shape (2,), one per agent): one C call.
+            command = np.empty((self._arm.num_modules, 2))
+            if compiled.gather_actions(actions, self.possible_agents, command):
+                return command
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict mapping agent names to arrays of shape (2,), got {actions!r}")
         if actions.keys() == self._agent_set:

@@ -156,3 +156,43 @@ def test_compiled_kernels_reject_malformed_buffers():
     read_only.flags.writeable = False
     with pytest.raises(TypeError, match="writable"):
         compiled.geometry(*geometry_args, *obstacle_args, outputs[0], outputs[1], read_only, *outputs[3:])
+
+
+def test_compiled_reward_terms_equal_the_numpy_reference(numpy_reference):
+    rng = np.random.default_rng(6)
+    constants = core.ArmConstants.from_arm(_arm())
+    angles, obstacles = _batch(rng, 12)
+    goal = rng.uniform(-0.3, 0.3, (12, 3))
+    readings = core.read(angles, angles, rng.integers(0, 3, (12, 6)), goal, constants, obstacles)
+    previous = readings.distance + rng.normal(scale=0.01, size=12)
+    command = rng.uniform(-1.0, 1.0, (12, 6, 2))
+    weights = {"progress": 10.0, "success": 2.0, "collision": 1.5, "action": 0.01}
+    tolerance = float(np.median(readings.distance))  # half the arms succeed
+    fast = core.reward_terms(previous, readings, command, weights, tolerance)
+    numpy_reference()
+    ref = core.reward_terms(previous, readings, command, weights, tolerance)
+    assert fast[0].keys() == ref[0].keys()
+    for name in ref[0]:
+        np.testing.assert_allclose(fast[0][name], ref[0][name], rtol=1e-12, atol=1e-15, err_msg=name)
+    np.testing.assert_allclose(fast[1], ref[1], rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(fast[2], ref[2])
+    assert 0 < fast[2].sum() < 12
+
+
+def test_the_env_parses_well_formed_actions_on_the_fast_path_and_the_rest_as_before(make_env):
+    env = make_env(scenario="paper_reach")
+    env.reset(seed=0)
+    agents = env.possible_agents
+    well_formed = {a: np.array([0.5, -2.0], dtype=np.float32 if i % 2 else np.float64) for i, a in enumerate(agents)}
+    expected = np.tile([0.5, -1.0], (len(agents), 1))
+    np.testing.assert_array_equal(env._parse_actions(well_formed), expected)
+    as_lists = {a: [0.5, -2.0] for a in agents}  # not buffers: the general parser takes them
+    np.testing.assert_array_equal(env._parse_actions(as_lists), expected)
+    missing = dict(list(well_formed.items())[1:])  # a missing agent holds still
+    np.testing.assert_array_equal(env._parse_actions(missing)[0], [0.0, 0.0])
+    with pytest.raises(ValueError, match="finite"):
+        env._parse_actions({**well_formed, agents[2]: np.array([np.nan, 0.0])})
+    with pytest.raises(ValueError, match="shape"):
+        env._parse_actions({**well_formed, agents[1]: np.zeros(3)})
+    with pytest.raises((KeyError, ValueError)):
+        env._parse_actions({**well_formed, "module_99": np.zeros(2)})

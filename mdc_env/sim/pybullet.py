@@ -379,9 +379,14 @@ class PyBulletSim:
         # at its start, and a contact may have pushed them ahead of that plan.
         before = state  # the exact joint state before the next substep, when known
         perturbed = False
+        arm_id, contact_points = self._arm_id, pybullet.getContactPoints
         for _ in range(self.substeps):
             pybullet.stepSimulation(physicsClientId=cid)
-            pairs = self._touching_pairs()
+            points = contact_points(bodyA=arm_id, physicsClientId=cid)
+            if not (perturbed or points):  # contact-free (the common case): no Python-level work
+                before = None
+                continue
+            pairs = self._touching_pairs(points)
             perturbed = perturbed or bool(pairs)
             if perturbed:
                 q1, v1 = self._joint_lists()
@@ -571,13 +576,11 @@ class PyBulletSim:
         q, v = self._state
         return np.reshape(q, (self._num_modules, 2)), np.reshape(v, (self._num_modules, 2))
 
-    def _touching_pairs(self) -> set[tuple[int, int]]:
-        """(module, obstacle body) pairs in contact now."""
-        return {
-            (point[3] // 2, point[2])
-            for point in pybullet.getContactPoints(bodyA=self._arm_id, physicsClientId=self._cid)
-            if point[2] != self._arm_id and point[3] >= 0
-        }
+    def _touching_pairs(self, points: tuple | None = None) -> set[tuple[int, int]]:
+        """(module, obstacle body) pairs in contact now (from the arm's contact ``points``, if already queried)."""
+        if points is None:
+            points = pybullet.getContactPoints(bodyA=self._arm_id, physicsClientId=self._cid)
+        return {(point[3] // 2, point[2]) for point in points if point[2] != self._arm_id and point[3] >= 0}
 
     def contacts(self) -> np.ndarray:
         """``(N,)`` obstacles each module touched at any physics substep of the last step."""
