@@ -19,7 +19,7 @@
 #define M_PI 3.14159265358979323846
 #endif
 
-#define MAX_BUFFERS 24
+#define MAX_BUFFERS 32
 
 typedef struct {
     Py_buffer views[MAX_BUFFERS];
@@ -179,83 +179,185 @@ done:
     return result;
 }
 
-/* ---- sense -----------------------------------------------------------------------------------
- * sense(rotations (B,N,3,3), origins (B,N,3), end_effector (B,3), goal (B,3), axis_distance (B,N,M),
- *       s (B,N,M), t (B,N,M), lengths (N,), link_radii (N,), sensor_range (N,),
- *       starts (B,M,3), directions (B,M,3), obstacle_radii (B,M),
- *       distance_out (B,), proximity_out (B,N) bool, obstacle_point_out (B,N,3),
- *       obstacle_distance_out (B,N), clearance_out (B,))
- * The proximity sensors: each link's nearest obstacle (first of equals, as numpy's argmin), whether
- * it is within the sensor range, its surface point in the module's frame, and the arm's clearance. */
+/* ---- sense ----------------------------------------------------------------------------------
+ * The proximity sensors of one arm: each link's nearest obstacle (first of equals, as numpy's
+ * argmin), whether it is within the sensor range, its surface point in the module's frame, the
+ * arm's clearance and end-effector distance, and how many joints sit at their range limit. */
+typedef struct {
+    const double *len, *link_r, *range, *limit;
+    double tolerance;
+    Py_ssize_t n, m;
+} ArmSense;
+
+static void sense_arm(const ArmSense *a, const double *q, const double *rot, const double *org, const double *ee,
+                      const double *goal, const double *dist, const double *sp, const double *tp,
+                      const double *starts, const double *dirs, const double *radii, double *distance, char *prox,
+                      double *point, double *odist, double *clear, long long *saturated) {
+    const Py_ssize_t n = a->n, m = a->m;
+    const double dx = goal[0] - ee[0], dy = goal[1] - ee[1], dz = goal[2] - ee[2];
+    *distance = sqrt(dx * dx + dy * dy + dz * dz);
+    double clearance = INFINITY;
+    long long at_limit = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        for (int j = 0; j < 2; j++) at_limit += fabs(q[2 * i + j]) >= a->limit[i] - a->tolerance;
+        const double *row = dist + i * m;
+        Py_ssize_t best = 0;
+        double nearest = m ? row[0] : INFINITY;
+        for (Py_ssize_t j = 1; j < m; j++)
+            if (row[j] < nearest) nearest = row[j], best = j;
+        const double range = a->range[i];
+        const int firing = nearest <= range;
+        prox[i] = (char)firing;
+        odist[i] = nearest < 0.0 ? 0.0 : (nearest > range ? range : nearest);
+        const double gap = nearest - a->link_r[i];
+        if (gap < clearance) clearance = gap;
+        double *out = point + 3 * i;
+        out[0] = out[1] = out[2] = 0.0;
+        if (!firing) continue;
+        const double *r = rot + 9 * i, *o = org + 3 * i;
+        const double s = sp[i * m + best], t = tp[i * m + best], ls = a->len[i] * s;
+        const double *p2 = starts + 3 * best, *d2 = dirs + 3 * best;
+        double core[3], towards[3];
+        for (int x = 0; x < 3; x++) {
+            core[x] = p2[x] + d2[x] * t;
+            towards[x] = o[x] + r[3 * x + 2] * ls - core[x];
+        }
+        const double norm = sqrt(towards[0] * towards[0] + towards[1] * towards[1] + towards[2] * towards[2]);
+        const double scale = radii[best] / (norm > 1e-12 ? norm : 1e-12);
+        double rel[3];
+        for (int x = 0; x < 3; x++) rel[x] = core[x] + towards[x] * scale - o[x];
+        /* R_i^T (surface - o_i) */
+        for (int col = 0; col < 3; col++) out[col] = rel[0] * r[col] + rel[1] * r[3 + col] + rel[2] * r[6 + col];
+    }
+    *clear = clearance;
+    *saturated = at_limit;
+}
+
+/* Acquires the sensor outputs args[first .. first + 5]: distance (B,), proximity (B,N) bool,
+ * obstacle_point (B,N,3), obstacle_distance (B,N), clearance (B,), saturated (B,) int64. */
+typedef struct {
+    double *distance, *point, *odist, *clear;
+    char *prox;
+    long long *saturated;
+} SenseOut;
+
+static int take_sense_outputs(Buffers *bufs, PyObject *const *args, Py_ssize_t nb, Py_ssize_t n, SenseOut *o) {
+    o->distance = take(bufs, args[0], 'd', 1, nb, "distance_out");
+    o->prox = o->distance ? take(bufs, args[1], '?', 1, nb * n, "proximity_out") : NULL;
+    o->point = o->prox ? take(bufs, args[2], 'd', 1, nb * n * 3, "obstacle_point_out") : NULL;
+    o->odist = o->point ? take(bufs, args[3], 'd', 1, nb * n, "obstacle_distance_out") : NULL;
+    o->clear = o->odist ? take(bufs, args[4], 'd', 1, nb, "clearance_out") : NULL;
+    o->saturated = o->clear ? take(bufs, args[5], 'q', 1, nb, "saturated_out") : NULL;
+    return o->saturated != NULL;
+}
+
+/* sense(angles (B,N,2), rotations (B,N,3,3), origins (B,N,3), end_effector (B,3), goal (B,3),
+ *       axis_distance (B,N,M), s (B,N,M), t (B,N,M), lengths (N,), link_radii (N,), sensor_range (N,),
+ *       joint_limit (N,), saturation_tolerance, starts (B,M,3), directions (B,M,3), obstacle_radii (B,M),
+ *       distance_out, proximity_out, obstacle_point_out, obstacle_distance_out, clearance_out, saturated_out)
+ * The readings of a pose whose geometry is already known. */
 static PyObject *k_sense(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (!check_nargs(nargs, 18, "sense")) return NULL;
+    if (!check_nargs(nargs, 22, "sense")) return NULL;
+    ArmSense a;
+    a.tolerance = PyFloat_AsDouble(args[12]);
+    if (a.tolerance == -1.0 && PyErr_Occurred()) return NULL;
     Buffers bufs = {.count = 0};
     PyObject *result = NULL;
-    const double *len = take(&bufs, args[7], 'd', 0, -1, "lengths");
-    if (!len) goto done;
-    const Py_ssize_t n = items_of(&bufs);
-    const double *ee = take(&bufs, args[2], 'd', 0, -1, "end_effector");
+    if (!(a.len = take(&bufs, args[8], 'd', 0, -1, "lengths"))) goto done;
+    a.n = items_of(&bufs);
+    const double *ee = take(&bufs, args[3], 'd', 0, -1, "end_effector");
     if (!ee) goto done;
-    const Py_ssize_t nb = items_of(&bufs) / 3;
-    const double *radii = take(&bufs, args[12], 'd', 0, -1, "obstacle_radii");
+    const Py_ssize_t nb = items_of(&bufs) / 3, n = a.n;
+    const double *radii = take(&bufs, args[15], 'd', 0, -1, "obstacle_radii");
     if (!radii) goto done;
-    const Py_ssize_t m = nb ? items_of(&bufs) / nb : 0;
+    a.m = nb ? items_of(&bufs) / nb : 0;
+    const Py_ssize_t m = a.m;
     if (m * nb != items_of(&bufs)) {
         PyErr_SetString(PyExc_ValueError, "obstacle_radii must have shape (B, M)");
         goto done;
     }
-    const double *rot = take(&bufs, args[0], 'd', 0, nb * n * 9, "rotations");
-    const double *org = rot ? take(&bufs, args[1], 'd', 0, nb * n * 3, "origins") : NULL;
-    const double *goal = org ? take(&bufs, args[3], 'd', 0, nb * 3, "goal") : NULL;
-    const double *dist = goal ? take(&bufs, args[4], 'd', 0, nb * n * m, "axis_distance") : NULL;
-    const double *sp = dist ? take(&bufs, args[5], 'd', 0, nb * n * m, "s") : NULL;
-    const double *tp = sp ? take(&bufs, args[6], 'd', 0, nb * n * m, "t") : NULL;
-    const double *link_r = tp ? take(&bufs, args[8], 'd', 0, n, "link_radii") : NULL;
-    const double *range = link_r ? take(&bufs, args[9], 'd', 0, n, "sensor_range") : NULL;
-    const double *starts = range ? take(&bufs, args[10], 'd', 0, nb * m * 3, "starts") : NULL;
-    const double *dirs = starts ? take(&bufs, args[11], 'd', 0, nb * m * 3, "directions") : NULL;
-    double *distance = dirs ? take(&bufs, args[13], 'd', 1, nb, "distance_out") : NULL;
-    char *prox = distance ? take(&bufs, args[14], '?', 1, nb * n, "proximity_out") : NULL;
-    double *point = prox ? take(&bufs, args[15], 'd', 1, nb * n * 3, "obstacle_point_out") : NULL;
-    double *odist = point ? take(&bufs, args[16], 'd', 1, nb * n, "obstacle_distance_out") : NULL;
-    double *clear = odist ? take(&bufs, args[17], 'd', 1, nb, "clearance_out") : NULL;
-    if (!clear) goto done;
+    const double *q = take(&bufs, args[0], 'd', 0, nb * n * 2, "angles");
+    const double *rot = q ? take(&bufs, args[1], 'd', 0, nb * n * 9, "rotations") : NULL;
+    const double *org = rot ? take(&bufs, args[2], 'd', 0, nb * n * 3, "origins") : NULL;
+    const double *goal = org ? take(&bufs, args[4], 'd', 0, nb * 3, "goal") : NULL;
+    const double *dist = goal ? take(&bufs, args[5], 'd', 0, nb * n * m, "axis_distance") : NULL;
+    const double *sp = dist ? take(&bufs, args[6], 'd', 0, nb * n * m, "s") : NULL;
+    const double *tp = sp ? take(&bufs, args[7], 'd', 0, nb * n * m, "t") : NULL;
+    if (!tp || !(a.link_r = take(&bufs, args[9], 'd', 0, n, "link_radii"))) goto done;
+    if (!(a.range = take(&bufs, args[10], 'd', 0, n, "sensor_range"))) goto done;
+    if (!(a.limit = take(&bufs, args[11], 'd', 0, n, "joint_limit"))) goto done;
+    const double *starts = take(&bufs, args[13], 'd', 0, nb * m * 3, "starts");
+    const double *dirs = starts ? take(&bufs, args[14], 'd', 0, nb * m * 3, "directions") : NULL;
+    SenseOut o;
+    if (!dirs || !take_sense_outputs(&bufs, args + 16, nb, n, &o)) goto done;
     for (Py_ssize_t k = 0; k < nb; k++) {
-        const double *e = ee + 3 * k, *g = goal + 3 * k;
-        const double dx = g[0] - e[0], dy = g[1] - e[1], dz = g[2] - e[2];
-        distance[k] = sqrt(dx * dx + dy * dy + dz * dz);
-        double clearance = INFINITY;
-        for (Py_ssize_t i = 0; i < n; i++) {
-            const Py_ssize_t link = k * n + i;
-            const double *row = dist + link * m;
-            Py_ssize_t best = 0;
-            double nearest = m ? row[0] : INFINITY;
-            for (Py_ssize_t j = 1; j < m; j++)
-                if (row[j] < nearest) nearest = row[j], best = j;
-            const int firing = nearest <= range[i];
-            prox[link] = (char)firing;
-            odist[link] = nearest < 0.0 ? 0.0 : (nearest > range[i] ? range[i] : nearest);
-            const double gap = nearest - link_r[i];
-            if (gap < clearance) clearance = gap;
-            double *out = point + 3 * link;
-            out[0] = out[1] = out[2] = 0.0;
-            if (!firing) continue;
-            const double *r = rot + 9 * link, *o = org + 3 * link;
-            const double s = sp[link * m + best], t = tp[link * m + best], ls = len[i] * s;
-            const double *p2 = starts + 3 * (k * m + best), *d2 = dirs + 3 * (k * m + best);
-            double core[3], towards[3];
-            for (int x = 0; x < 3; x++) {
-                core[x] = p2[x] + d2[x] * t;
-                towards[x] = o[x] + r[3 * x + 2] * ls - core[x];
-            }
-            double norm = sqrt(towards[0] * towards[0] + towards[1] * towards[1] + towards[2] * towards[2]);
-            const double scale = radii[k * m + best] / (norm > 1e-12 ? norm : 1e-12);
-            double rel[3];
-            for (int x = 0; x < 3; x++) rel[x] = core[x] + towards[x] * scale - o[x];
-            /* R_i^T (surface - o_i) */
-            for (int col = 0; col < 3; col++) out[col] = rel[0] * r[col] + rel[1] * r[3 + col] + rel[2] * r[6 + col];
-        }
-        clear[k] = clearance;
+        const Py_ssize_t nm = n * m;
+        sense_arm(&a, q + 2 * n * k, rot + 9 * n * k, org + 3 * n * k, ee + 3 * k, goal + 3 * k, dist + nm * k,
+                  sp + nm * k, tp + nm * k, starts + 3 * m * k, dirs + 3 * m * k, radii + m * k, o.distance + k,
+                  o.prox + n * k, o.point + 3 * n * k, o.odist + n * k, o.clear + k, o.saturated + k);
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&bufs);
+    return result;
+}
+
+/* read(angles (B,N,2), lengths (N,), base_rotation (3,3), base_position (3,), starts (B,M,3),
+ *      directions (B,M,3), obstacle_radii (B,M), valid (B,M) bool, goal (B,3), link_radii (N,),
+ *      sensor_range (N,), joint_limit (N,), saturation_tolerance,
+ *      rotations_out, origins_out, end_effector_out, axis_distance_out, s_out, t_out (as geometry),
+ *      distance_out, proximity_out, obstacle_point_out, obstacle_distance_out, clearance_out,
+ *      saturated_out (as sense))
+ * geometry() and sense() in one call, for a pose whose geometry is not known yet. */
+static PyObject *k_read(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 25, "read")) return NULL;
+    ArmSense a;
+    a.tolerance = PyFloat_AsDouble(args[12]);
+    if (a.tolerance == -1.0 && PyErr_Occurred()) return NULL;
+    Buffers bufs = {.count = 0};
+    PyObject *result = NULL;
+    if (!(a.len = take(&bufs, args[1], 'd', 0, -1, "lengths"))) goto done;
+    const Py_ssize_t n = a.n = items_of(&bufs);
+    const double *q = take(&bufs, args[0], 'd', 0, -1, "angles");
+    if (!q) goto done;
+    const Py_ssize_t nb = n ? items_of(&bufs) / (2 * n) : 0;
+    if (nb * 2 * n != items_of(&bufs)) {
+        PyErr_SetString(PyExc_ValueError, "angles must have shape (B, N, 2)");
+        goto done;
+    }
+    const double *radii = take(&bufs, args[6], 'd', 0, -1, "obstacle_radii");
+    if (!radii) goto done;
+    const Py_ssize_t m = a.m = nb ? items_of(&bufs) / nb : 0;
+    if (m * nb != items_of(&bufs)) {
+        PyErr_SetString(PyExc_ValueError, "obstacle_radii must have shape (B, M)");
+        goto done;
+    }
+    const double *base_r = take(&bufs, args[2], 'd', 0, 9, "base_rotation");
+    const double *base_p = base_r ? take(&bufs, args[3], 'd', 0, 3, "base_position") : NULL;
+    const double *starts = base_p ? take(&bufs, args[4], 'd', 0, nb * m * 3, "starts") : NULL;
+    const double *dirs = starts ? take(&bufs, args[5], 'd', 0, nb * m * 3, "directions") : NULL;
+    const char *valid = dirs ? take(&bufs, args[7], '?', 0, nb * m, "valid") : NULL;
+    const double *goal = valid ? take(&bufs, args[8], 'd', 0, nb * 3, "goal") : NULL;
+    if (!goal || !(a.link_r = take(&bufs, args[9], 'd', 0, n, "link_radii"))) goto done;
+    if (!(a.range = take(&bufs, args[10], 'd', 0, n, "sensor_range"))) goto done;
+    if (!(a.limit = take(&bufs, args[11], 'd', 0, n, "joint_limit"))) goto done;
+    double *rot = take(&bufs, args[13], 'd', 1, nb * n * 9, "rotations_out");
+    double *org = rot ? take(&bufs, args[14], 'd', 1, nb * n * 3, "origins_out") : NULL;
+    double *ee = org ? take(&bufs, args[15], 'd', 1, nb * 3, "end_effector_out") : NULL;
+    double *dist = ee ? take(&bufs, args[16], 'd', 1, nb * n * m, "axis_distance_out") : NULL;
+    double *sp = dist ? take(&bufs, args[17], 'd', 1, nb * n * m, "s_out") : NULL;
+    double *tp = sp ? take(&bufs, args[18], 'd', 1, nb * n * m, "t_out") : NULL;
+    SenseOut o;
+    if (!tp || !take_sense_outputs(&bufs, args + 19, nb, n, &o)) goto done;
+    for (Py_ssize_t k = 0; k < nb; k++) {
+        const Py_ssize_t nm = n * m;
+        double *r = rot + 9 * n * k, *p = org + 3 * n * k, *e = ee + 3 * k;
+        frames_one(q + 2 * n * k, a.len, base_r, base_p, n, r, p, e);
+        segment_gaps_one(r, p, a.len, n, starts + 3 * m * k, dirs + 3 * m * k, radii + m * k, valid + m * k, m,
+                         dist + nm * k, sp + nm * k, tp + nm * k);
+        sense_arm(&a, q + 2 * n * k, r, p, e, goal + 3 * k, dist + nm * k, sp + nm * k, tp + nm * k,
+                  starts + 3 * m * k, dirs + 3 * m * k, radii + m * k, o.distance + k, o.prox + n * k,
+                  o.point + 3 * n * k, o.odist + n * k, o.clear + k, o.saturated + k);
     }
     result = Py_NewRef(Py_None);
 done:
@@ -498,6 +600,7 @@ static PyObject *k_gather_actions(PyObject *self, PyObject *const *args, Py_ssiz
 static PyMethodDef methods[] = {
     {"geometry", (PyCFunction)(void (*)(void))k_geometry, METH_FASTCALL, "Frames and link/obstacle geometry."},
     {"sense", (PyCFunction)(void (*)(void))k_sense, METH_FASTCALL, "Proximity sensing, distance, clearance."},
+    {"read", (PyCFunction)(void (*)(void))k_read, METH_FASTCALL, "geometry() and sense() in one call."},
     {"observations", (PyCFunction)(void (*)(void))k_observations, METH_FASTCALL, "Agents' observations."},
     {"limit_velocity", (PyCFunction)(void (*)(void))k_limit_velocity, METH_FASTCALL, "Actuator limits."},
     {"reward", (PyCFunction)(void (*)(void))k_reward, METH_FASTCALL, "Team reward terms."},

@@ -52,35 +52,33 @@ def limit_velocity(
     compiled = kernels.compiled
     if compiled is not None and _per_module_shapes(target, q, qd, joint_limit, max_velocity, max_acceleration, healthy):
         out = np.empty(target.shape)
-        compiled.limit_velocity(
-            np.ascontiguousarray(target, dtype=float),
-            np.ascontiguousarray(q, dtype=float),
-            np.ascontiguousarray(qd, dtype=float),
-            joint_limit,
-            max_velocity,
-            max_acceleration,
-            float(dt),
-            None if healthy is None else np.ascontiguousarray(healthy, dtype=bool),
-            out,
-        )
+        arrays = [target, q, qd, joint_limit, max_velocity, max_acceleration]
+        try:  # the env's own arrays are laid out as the kernel takes them
+            compiled.limit_velocity(*arrays, float(dt), healthy, out)
+        except TypeError:  # views, other dtypes: converted first
+            arrays = [np.ascontiguousarray(a, dtype=float) for a in arrays]
+            mask = None if healthy is None else np.ascontiguousarray(healthy, dtype=bool)
+            compiled.limit_velocity(*arrays, float(dt), mask, out)
         return out
     return _limit_velocity_numpy(target, q, qd, joint_limit, max_velocity, max_acceleration, dt, healthy)
 
 
 def _per_module_shapes(target, q, qd, joint_limit, max_velocity, max_acceleration, healthy) -> bool:
-    """Whether the arguments have the compiled kernel's layout: ``(..., N, 2)`` joints, ``(N, 1)`` limits."""
-    if not (isinstance(target, np.ndarray) and isinstance(q, np.ndarray) and isinstance(qd, np.ndarray)):
+    """Whether the arguments have the compiled kernel's layout: ``(..., N, 2)`` joints, ``(N, 1)`` limits.
+
+    (The kernel itself checks dtypes and contiguity, and raises ``TypeError`` for anything else.)
+    """
+    shape = getattr(target, "shape", None)
+    if shape is None or len(shape) < 2 or shape[-1] != 2 or getattr(q, "shape", None) != shape:
         return False
-    shape = target.shape
-    if len(shape) < 2 or shape[-1] != 2 or q.shape != shape or qd.shape != shape:
-        return False
-    limits = (joint_limit, max_velocity, max_acceleration)
-    if not all(
-        isinstance(x, np.ndarray) and x.shape == (shape[-2], 1) and x.dtype == np.float64 and x.flags.c_contiguous
-        for x in limits
-    ):
-        return False
-    return healthy is None or np.shape(healthy) == shape[:-1]
+    column = (shape[-2], 1)
+    return (
+        getattr(qd, "shape", None) == shape
+        and getattr(joint_limit, "shape", None) == column
+        and getattr(max_velocity, "shape", None) == column
+        and getattr(max_acceleration, "shape", None) == column
+        and (healthy is None or getattr(healthy, "shape", None) == shape[:-1])
+    )
 
 
 def _limit_velocity_numpy(

@@ -46,6 +46,8 @@ __all__ = [
     "read",
     "observation_matrix",
     "reward_terms",
+    "reward_matrix",
+    "REWARD_TERMS",
     "global_state",
     "saturated_joints",
 ]
@@ -238,6 +240,7 @@ class Readings:
     obstacle_distance: np.ndarray  # (B, N) m, clipped to the sensor range
     clearance: np.ndarray  # (B,) arm surface to nearest obstacle surface (m), inf without obstacles
     contacts: np.ndarray  # (B, N) obstacles touched per module
+    saturated_joints: np.ndarray  # (B,) joints within 1e-6 rad of their range limit (see saturated_joints)
 
 
 # -- kinematics --------------------------------------------------------------------------------------
@@ -374,8 +377,7 @@ def geometry(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstac
     if compiled is None:
         return _geometry_numpy(angles, constants, obstacles)
     angles = np.ascontiguousarray(angles, dtype=float)
-    b, n, m = angles.shape[0], angles.shape[1], obstacles.count
-    pose = Geometry(np.empty((b, n, 3, 3)), np.empty((b, n, 3)), np.empty((b, 3)), *np.empty((3, b, n, m)))
+    pose = _empty_geometry(angles.shape[0], angles.shape[1], obstacles.count)
     compiled.geometry(
         angles,
         constants.lengths,
@@ -393,6 +395,11 @@ def geometry(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstac
         pose.core_parameter,
     )
     return pose
+
+
+def _empty_geometry(b: int, n: int, m: int) -> Geometry:
+    """Uninitialised :class:`Geometry` arrays for ``b`` arms, ``n`` modules, ``m`` obstacles (kernel outputs)."""
+    return Geometry(np.empty((b, n, 3, 3)), np.empty((b, n, 3)), np.empty((b, 3)), *np.empty((3, b, n, m)))
 
 
 def _geometry_numpy(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles) -> Geometry:
@@ -445,6 +452,8 @@ def failure_times(failures: Sequence[tuple[int, float]], num_modules: int) -> np
 
 def healthy_at(fail_times: np.ndarray, time_s: np.ndarray | float) -> np.ndarray:
     """Health at ``time_s`` (s): ``fail_times (B, N)`` against ``time_s`` ``(B,)`` or a scalar → ``(B, N)`` bool."""
+    if isinstance(time_s, float | int):
+        return fail_times > time_s + 1e-9
     time_s = np.asarray(time_s, dtype=float)
     return fail_times > time_s[..., None] + 1e-9
 
@@ -467,36 +476,59 @@ def read(
     module's frame. ``pose``, if given, is :func:`geometry` at ``angles`` already
     computed (the kinematic backend has it), and is used instead of recomputing it.
     """
-    if pose is None:
-        pose = geometry(angles, constants, obstacles)
     compiled = kernels.compiled
     if compiled is None:
+        if pose is None:
+            pose = geometry(angles, constants, obstacles)
         return _read_numpy(angles, velocities, contacts, goal, constants, obstacles, pose)
+    angles = np.ascontiguousarray(angles, dtype=float)
+    goal = np.ascontiguousarray(goal, dtype=float)
     b, n = angles.shape[0], angles.shape[1]
     distance, clearance = np.empty((2, b))
     proximity = np.empty((b, n), dtype=bool)
     obstacle_point = np.empty((b, n, 3))
     obstacle_distance = np.empty((b, n))
-    compiled.sense(
-        pose.rotations,
-        pose.origins,
-        pose.end_effector,
-        np.ascontiguousarray(goal, dtype=float),
-        pose.axis_distance,
-        pose.axis_parameter,
-        pose.core_parameter,
-        constants.lengths,
-        constants.radii,
-        constants.sensor_range,
-        obstacles.starts,
-        obstacles.directions,
-        obstacles.radii,
-        distance,
-        proximity,
-        obstacle_point,
-        obstacle_distance,
-        clearance,
-    )
+    saturated = np.empty(b, dtype=np.int64)
+    sensors = (distance, proximity, obstacle_point, obstacle_distance, clearance, saturated)
+    arm = (constants.radii, constants.sensor_range, constants.joint_limit, _SATURATION_TOLERANCE)
+    if pose is None:  # geometry and sensing in one kernel call
+        pose = _empty_geometry(b, n, obstacles.count)
+        compiled.read(
+            angles,
+            constants.lengths,
+            constants.base_rotation,
+            constants.base_position,
+            obstacles.starts,
+            obstacles.directions,
+            obstacles.radii,
+            obstacles.valid,
+            goal,
+            *arm,
+            pose.rotations,
+            pose.origins,
+            pose.end_effector,
+            pose.axis_distance,
+            pose.axis_parameter,
+            pose.core_parameter,
+            *sensors,
+        )
+    else:
+        compiled.sense(
+            angles,
+            pose.rotations,
+            pose.origins,
+            pose.end_effector,
+            goal,
+            pose.axis_distance,
+            pose.axis_parameter,
+            pose.core_parameter,
+            constants.lengths,
+            *arm,
+            obstacles.starts,
+            obstacles.directions,
+            obstacles.radii,
+            *sensors,
+        )
     return Readings(
         angles=angles,
         velocities=velocities,
@@ -509,6 +541,7 @@ def read(
         obstacle_distance=obstacle_distance,
         clearance=clearance,
         contacts=contacts,
+        saturated_joints=saturated,
     )
 
 
@@ -553,6 +586,7 @@ def _read_numpy(
         obstacle_distance=obstacle_distance,
         clearance=clearance,
         contacts=contacts,
+        saturated_joints=saturated_joints(angles, constants),
     )
 
 
@@ -564,22 +598,15 @@ def observation_matrix(
     if compiled is None:
         return _observation_matrix_numpy(readings, goal, healthy, constants)
     r = readings
-    contiguous = np.ascontiguousarray
     obs = np.empty((r.angles.shape[0], constants.num_modules, OBS_DIM), dtype=np.float32)
-    compiled.observations(
-        contiguous(r.rotations, dtype=float),
-        contiguous(r.origins, dtype=float),
-        contiguous(r.end_effector, dtype=float),
-        contiguous(goal, dtype=float),
-        contiguous(r.angles, dtype=float),
-        contiguous(r.velocities, dtype=float),
-        contiguous(r.proximity, dtype=bool),
-        contiguous(r.obstacle_point, dtype=float),
-        contiguous(r.obstacle_distance, dtype=float),
-        contiguous(healthy, dtype=bool),
-        constants.observation_constants,
-        obs,
-    )
+    arrays = [r.rotations, r.origins, r.end_effector, goal, r.angles, r.velocities, r.proximity]
+    arrays += [r.obstacle_point, r.obstacle_distance, healthy]
+    try:  # readings made by read() are laid out as the kernel takes them
+        compiled.observations(*arrays, constants.observation_constants, obs)
+    except TypeError:  # other layouts or dtypes (views, lists, custom backends): converted first
+        dtypes = (float,) * 6 + (bool, float, float, bool)
+        arrays = [np.ascontiguousarray(a, dtype=t) for a, t in zip(arrays, dtypes, strict=True)]
+        compiled.observations(*arrays, constants.observation_constants, obs)
     return obs
 
 
@@ -621,31 +648,44 @@ def reward_terms(
     success)``: each term ``(B,)`` (see :data:`DEFAULT_REWARD_WEIGHTS`), their sum and
     the ``(B,)`` success flags (end effector within ``success_tolerance`` m of the goal).
     """
+    matrix, reward, success = reward_matrix(previous_distance, readings, command, weights, success_tolerance)
+    return dict(zip(REWARD_TERMS, matrix.T, strict=True)), reward, success
+
+
+#: The reward terms in the column order of :func:`reward_matrix`.
+REWARD_TERMS = ("progress", "success", "collision", "action")
+
+
+def reward_matrix(
+    previous_distance: np.ndarray,
+    readings: Readings,
+    command: np.ndarray,
+    weights: Mapping[str, float],
+    success_tolerance: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`reward_terms` with the terms as the columns of one ``(B, 4)`` array (order :data:`REWARD_TERMS`)."""
     compiled = kernels.compiled
-    if compiled is not None:
-        b = readings.distance.shape[0]
-        terms_out, reward = np.empty((b, 4)), np.empty(b)
-        success = np.empty(b, dtype=bool)
-        compiled.reward(
-            np.ascontiguousarray(previous_distance, dtype=float),
-            readings.distance,
-            np.ascontiguousarray(readings.contacts, dtype=np.int64),
-            np.ascontiguousarray(command, dtype=float),
-            float(weights["progress"]),
-            float(weights["success"]),
-            float(weights["collision"]),
-            float(weights["action"]),
-            float(success_tolerance),
-            terms_out,
-            reward,
-            success,
-        )
-        return dict(zip(_REWARD_TERMS, terms_out.T, strict=True)), reward, success
-    return _reward_terms_numpy(previous_distance, readings, command, weights, success_tolerance)
-
-
-#: The order of the reward terms in the compiled kernel's output.
-_REWARD_TERMS = ("progress", "success", "collision", "action")
+    if compiled is None:
+        terms, reward, success = _reward_terms_numpy(previous_distance, readings, command, weights, success_tolerance)
+        return np.stack([terms[name] for name in REWARD_TERMS], axis=1), reward, success
+    b = readings.distance.shape[0]
+    matrix, reward = np.empty((b, 4)), np.empty(b)
+    success = np.empty(b, dtype=bool)
+    compiled.reward(
+        np.ascontiguousarray(previous_distance, dtype=float),
+        readings.distance,
+        np.ascontiguousarray(readings.contacts, dtype=np.int64),
+        np.ascontiguousarray(command, dtype=float),
+        float(weights["progress"]),
+        float(weights["success"]),
+        float(weights["collision"]),
+        float(weights["action"]),
+        float(success_tolerance),
+        matrix,
+        reward,
+        success,
+    )
+    return matrix, reward, success
 
 
 def _reward_terms_numpy(

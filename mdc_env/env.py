@@ -263,6 +263,10 @@ class ModularArmEnv(ParallelEnv):
         self._arm: ArmSpec = arm
         self._readings: core.Readings | None = None  # batch of one arm
         self._healthy = np.ones(n, dtype=bool)
+        self._locked = ~self._healthy
+        self._health_list = self._healthy.tolist()
+        self._failed_count = 0
+        self._next_failure_s = -np.inf  # health is recomputed from this time (s) on; see _update_health
         self._cycle = 0
         self._closed = False
         self._set_arm_constants(arm)
@@ -356,7 +360,8 @@ class ModularArmEnv(ParallelEnv):
         self._fail_times = core.failure_times(episode.failures, self._arm.num_modules)[None]
         self._sim.set_joint_state(episode.joint_angles, np.zeros_like(episode.joint_angles))
         self._cycle = 0
-        self._healthy = self._health_at(0.0)
+        self._next_failure_s = -np.inf
+        self._update_health(0.0)
         self.agents = list(self.possible_agents)
         self._readings = self._read()
         terms = dict.fromkeys(self.reward_weights, 0.0)
@@ -398,6 +403,20 @@ class ModularArmEnv(ParallelEnv):
         """``(N,)`` health at ``time_s`` (s): a module is failed from its failure time on."""
         return core.healthy_at(self._fail_times, time_s)[0]
 
+    def _update_health(self, time_s: float) -> None:
+        """Set the health at ``time_s`` (s), and what follows from it; work only when a module fails."""
+        if time_s < self._next_failure_s:
+            return
+        healthy = self._health_at(time_s)
+        self._healthy = healthy
+        self._locked = ~healthy
+        self._health_list = healthy.tolist()
+        self._failed_count = len(healthy) - int(np.count_nonzero(healthy))
+        # Health changes next when time reaches the earliest failure still to come, less healthy_at's
+        # 1e-9 s; asked again a hair earlier, so rounding never skips the exact rule.
+        upcoming = self._fail_times[0][healthy]
+        self._next_failure_s = float(upcoming.min()) - 2e-9 if upcoming.size else np.inf
+
     def step(self, actions: Mapping[str, Any]):
         self._check_can_step()
         command = self._parse_actions(actions)
@@ -414,16 +433,16 @@ class ModularArmEnv(ParallelEnv):
             self.control_dt,
             self._healthy,
         )
-        self._sim.step(velocities, ~self._healthy, float(readings.clearance[0]))
+        self._sim.step(velocities, self._locked, float(readings.clearance[0]))
         self._cycle += 1
         previous_distance = readings.distance
         self._readings = readings = self._read()
-        self._healthy = self._health_at(self.time)
+        self._update_health(self.time)
 
-        batch_terms, batch_reward, batch_success = core.reward_terms(
+        batch_terms, batch_reward, batch_success = core.reward_matrix(
             previous_distance, readings, command[None], self.reward_weights, self.success_tolerance
         )
-        terms = {name: float(value[0]) for name, value in batch_terms.items()}
+        terms = dict(zip(core.REWARD_TERMS, batch_terms[0].tolist(), strict=True))
         reward = float(batch_reward[0])
         success = bool(batch_success[0])
         terminated = success and self.terminate_on_success
@@ -508,12 +527,12 @@ class ModularArmEnv(ParallelEnv):
             "collisions": int(r.contacts[0].sum()),
             "min_clearance": float(r.clearance[0]),
             "time": self.time,
-            "saturated_joints": int(core.saturated_joints(r.angles, self._constants)[0]),
-            "failed_modules": self._arm.num_modules - int(self._healthy.sum()),
+            "saturated_joints": int(r.saturated_joints[0]),
+            "failed_modules": self._failed_count,
             "reward_terms": terms,
         }
         proximity = r.proximity[0].tolist()
-        healthy = self._healthy.tolist()
+        healthy = self._health_list
         return {
             agent: {**shared, "proximity": proximity[i], "healthy": healthy[i]}
             for i, agent in enumerate(self.possible_agents)

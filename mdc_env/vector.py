@@ -278,7 +278,7 @@ class BatchedArmEnv:
             "collisions": r.contacts.sum(axis=1),
             "min_clearance": r.clearance.copy(),
             "time": self.time,
-            "saturated_joints": core.saturated_joints(r.angles, self.constants),
+            "saturated_joints": r.saturated_joints.copy(),
             "failed_modules": (~self.healthy).sum(axis=1),
             "proximity": r.proximity.copy(),
             "healthy": self.healthy.copy(),

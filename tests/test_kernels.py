@@ -52,6 +52,7 @@ def test_compiled_geometry_and_readings_equal_the_numpy_reference(arms, numpy_re
     rng = np.random.default_rng(arms)
     constants = core.ArmConstants.from_arm(_arm())
     angles, obstacles = _batch(rng, arms)
+    angles[-1, 1] = (math.pi, -math.pi + 5e-7)  # two joints at their range limit, within the tolerance
     velocities = rng.normal(size=angles.shape)
     contacts = rng.integers(0, 2, (arms, 6))
     goal = rng.uniform(-0.5, 0.5, (arms, 3))
@@ -70,6 +71,8 @@ def test_compiled_geometry_and_readings_equal_the_numpy_reference(arms, numpy_re
     for name in ("distance", "obstacle_distance", "clearance"):
         np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), atol=1e-9, err_msg=name)
     np.testing.assert_allclose(fast.obstacle_point[1:], ref.obstacle_point[1:], atol=1e-7)
+    np.testing.assert_array_equal(fast.saturated_joints, ref.saturated_joints)
+    assert fast.saturated_joints[-1] == 2
     assert np.isinf(fast.clearance[1::4]).all(), "obstacle-free arms have infinite clearance"
 
 

@@ -574,7 +574,8 @@ class PyBulletSim:
         if self._state is None:
             self._state = self._joint_lists()
         q, v = self._state
-        return np.reshape(q, (self._num_modules, 2)), np.reshape(v, (self._num_modules, 2))
+        n = self._num_modules
+        return np.array(q).reshape(n, 2), np.array(v).reshape(n, 2)
 
     def _touching_pairs(self, points: tuple | None = None) -> set[tuple[int, int]]:
         """(module, obstacle body) pairs in contact now (from the arm's contact ``points``, if already queried)."""
