@@ -17,13 +17,23 @@ def interleaved(cases: Mapping[str, Callable[[], float]], rounds: int = 7) -> di
     Round ``r`` runs every case once, in turn, so a load change during the run affects
     all cases alike and their ratios stay meaningful. One untimed warm-up round first.
     """
+    return {name: statistics.median(values) for name, values in interleaved_samples(cases, rounds).items()}
+
+
+def interleaved_samples(cases: Mapping[str, Callable[[], float]], rounds: int = 7) -> dict[str, list[float]]:
+    """Every case's figure in each of ``rounds`` interleaved rounds (see :func:`interleaved`)."""
     samples: dict[str, list[float]] = {name: [] for name in cases}
     for case in cases.values():
         case()
     for _ in range(rounds):
         for name, case in cases.items():
             samples[name].append(case())
-    return {name: statistics.median(values) for name, values in samples.items()}
+    return samples
+
+
+def round_ratios(samples: Mapping[str, list[float]], numerator: str, denominator: str) -> list[float]:
+    """Per-round ratios of two cases: each round's pair ran back to back, so load drifts cancel."""
+    return [a / b for a, b in zip(samples[numerator], samples[denominator], strict=True)]
 
 
 def per_unit(work: Callable[[], int]) -> float:

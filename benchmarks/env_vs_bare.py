@@ -17,12 +17,18 @@ ratio and the env's Python overhead, for several substep counts.
 from __future__ import annotations
 
 import argparse
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pybullet
 
 import mdc_env
-from benchmarks._timing import interleaved, per_unit, print_machine
+from benchmarks._timing import interleaved_samples, per_unit, print_machine, round_ratios
 from mdc_env.sim.pybullet import _GLOBAL_CFM
 
 SCENARIO = "paper_two_bars"
@@ -54,8 +60,10 @@ def _commanded_velocities(physics_dt: float, actions) -> list[tuple[list[float],
     return out
 
 
-def env_case(physics_dt: float, actions):
+def env_case(physics_dt: float, actions, block: int | None = None):
+    """Our env stepping through ``actions`` (the first ``block`` of them per timed block, default all)."""
     env = _env(physics_dt)
+    actions = actions[:block]
 
     def run() -> float:
         env.reset(seed=0)
@@ -71,7 +79,8 @@ def env_case(physics_dt: float, actions):
     return run
 
 
-def bare_case(physics_dt: float, actions):
+def bare_case(physics_dt: float, actions, block: int | None = None):
+    """The bare loop replaying the env's commands for ``actions`` (the first ``block`` of them per block)."""
     env = _env(physics_dt)  # only to build the identical world; stepped by hand below
     env.reset(seed=0)
     sim = env._sim
@@ -81,7 +90,7 @@ def bare_case(physics_dt: float, actions):
     obstacles = sim._obstacle_ids
     sensor_range = float(env.arm.modules[0].sensor_range)
     substeps = sim.substeps
-    velocities = _commanded_velocities(physics_dt, actions)
+    velocities = _commanded_velocities(physics_dt, actions)[:block]
     start = env.episode.joint_angles
 
     def run() -> float:
@@ -151,24 +160,84 @@ def profile(actions, steps: int = 300) -> None:
         print(f"| {label} | {share(file_part, name) * 100:.0f} % |")
 
 
+def instructions_per_step(case: str, physics_dt: float, short: int = 40, long: int = 120) -> float:
+    """Machine instructions per control step of ``case`` (``env`` or ``bare``), counted by callgrind.
+
+    Instruction counts do not depend on the machine's load, unlike times on a shared VM. The
+    case runs once with ``short`` and once with ``long`` steps per block, after the same setup
+    (which is built for ``long`` steps either way); the difference over ``long − short`` steps is
+    the per-step count, without the setup and the interpreter's start.
+    """
+    counts = []
+    for block in (short, long):
+        with tempfile.TemporaryDirectory() as folder:
+            out = Path(folder) / "callgrind.out"
+            command = [sys.executable, "-m", "benchmarks.env_vs_bare", "--run-case", case]
+            command += ["--physics-dt", repr(physics_dt), "--steps", str(long), "--block", str(block)]
+            subprocess.run(
+                ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", *command],
+                check=True,
+                capture_output=True,
+            )
+            summary = next(line for line in out.read_text().splitlines() if line.startswith(("summary:", "totals:")))
+            counts.append(int(summary.split()[1]))
+    return (counts[1] - counts[0]) / (long - short)
+
+
+def _print_instructions() -> None:
+    if shutil.which("valgrind") is None:
+        print("\n(valgrind not found: instruction counts skipped)")
+        return
+    print("\nMachine instructions per control step (callgrind; independent of the machine's load)")
+    print("| physics_dt (s) | substeps | bare PyBullet loop | our env | ratio |")
+    print("|---|---|---|---|---|")
+    for physics_dt in (1 / 240, 0.01):
+        bare, ours = (instructions_per_step(case, physics_dt) for case in ("bare", "env"))
+        print(f"| {physics_dt:.4g} | {round(0.1 / physics_dt)} | {bare:,.0f} | {ours:,.0f} | {ours / bare:.3f}× |")
+
+
+def _run_one_case(name: str, physics_dt: float, steps: int, block: int) -> None:
+    """Set up ``name`` for ``steps`` actions and run one block of ``block`` steps (under callgrind)."""
+    case = {"env": env_case, "bare": bare_case}[name](physics_dt, _actions(steps), block)
+    case()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100, help="control steps per timed block")
-    parser.add_argument("--rounds", type=int, default=7, help="interleaved timing rounds (median kept)")
+    parser.add_argument("--rounds", type=int, default=15, help="interleaved timing rounds (median kept)")
     parser.add_argument("--profile", action="store_true", help="also print where an env step's time goes")
+    parser.add_argument(
+        "--instructions", action="store_true", help="also count instructions per step with callgrind (≈ 3 min)"
+    )
+    parser.add_argument("--run-case", choices=("env", "bare"), help=argparse.SUPPRESS)
+    parser.add_argument("--physics-dt", type=float, default=0.01, help=argparse.SUPPRESS)
+    parser.add_argument("--block", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.run_case:
+        _run_one_case(args.run_case, args.physics_dt, args.steps, args.block)
+        return
     print_machine()
     actions = _actions(args.steps)
     print(f"{SCENARIO}, 6 modules, 2 obstacles, control_dt 0.1 s; µs per control step, median of {args.rounds}")
-    print("| physics_dt (s) | substeps | bare PyBullet loop | our env | ratio | env Python overhead |")
+    print("interleaved rounds; the ratio is the median of the rounds' ratios, with their quartiles")
+    print("| physics_dt (s) | substeps | bare PyBullet loop | our env | ratio (quartiles) | env Python overhead |")
     print("|---|---|---|---|---|---|")
-    for physics_dt in (0.01, 0.05, 0.1):
-        figures = interleaved(
+    # 1/240 s is the substep the goal was set with (PyBullet's default); 0.01 s is our default.
+    for physics_dt in (1 / 240, 0.01, 0.05, 0.1):
+        samples = interleaved_samples(
             {"bare": bare_case(physics_dt, actions), "env": env_case(physics_dt, actions)}, rounds=args.rounds
         )
-        bare, ours = figures["bare"] * 1e6, figures["env"] * 1e6
+        bare, ours = statistics.median(samples["bare"]) * 1e6, statistics.median(samples["env"]) * 1e6
+        ratios = round_ratios(samples, "env", "bare")
+        low, mid, high = statistics.quantiles(ratios, n=4)
         substeps = round(0.1 / physics_dt)
-        print(f"| {physics_dt:g} | {substeps} | {bare:.0f} | {ours:.0f} | {ours / bare:.2f}× | {ours - bare:.0f} µs |")
+        print(
+            f"| {physics_dt:.4g} | {substeps} | {bare:.0f} | {ours:.0f} | {statistics.median(ratios):.2f}× "
+            f"({low:.2f}–{high:.2f}) | {ours - bare:.0f} µs |"
+        )
+    if args.instructions:
+        _print_instructions()
     if args.profile:
         profile(actions)
 

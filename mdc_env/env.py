@@ -512,8 +512,7 @@ class ModularArmEnv(ParallelEnv):
         return core.observation_matrix(r, self._goal, self._healthy[None], self._constants)[0]
 
     def _observations(self) -> dict[str, np.ndarray]:
-        obs = self._observation_matrix()
-        return {agent: obs[i] for i, agent in enumerate(self.possible_agents)}
+        return dict(zip(self.possible_agents, self._observation_matrix(), strict=True))  # rows: views
 
     def _infos(self, terms: dict[str, float]) -> dict[str, dict[str, Any]]:
         r = self._readings
@@ -521,22 +520,24 @@ class ModularArmEnv(ParallelEnv):
         distance = float(r.distance[0])
         shared = {
             "end_effector": r.end_effector[0].copy(),
-            "goal": self.episode.goal.copy(),
+            "goal": self._goal[0].copy(),
             "distance": distance,
             "is_success": distance <= self.success_tolerance,
-            "collisions": int(r.contacts[0].sum()),
+            "collisions": int(r.contacts.sum()),
             "min_clearance": float(r.clearance[0]),
             "time": self.time,
             "saturated_joints": int(r.saturated_joints[0]),
             "failed_modules": self._failed_count,
             "reward_terms": terms,
         }
-        proximity = r.proximity[0].tolist()
-        healthy = self._health_list
-        return {
-            agent: {**shared, "proximity": proximity[i], "healthy": healthy[i]}
-            for i, agent in enumerate(self.possible_agents)
-        }
+        per_agent = zip(r.proximity[0].tolist(), self._health_list, strict=True)
+        return dict(
+            zip(
+                self.possible_agents,
+                [{**shared, "proximity": sensed, "healthy": healthy} for sensed, healthy in per_agent],
+                strict=True,
+            )
+        )
 
     def state(self) -> np.ndarray:
         r = self._readings
