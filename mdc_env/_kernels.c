@@ -135,48 +135,60 @@ static void segment_gaps_one(const double *rot, const double *org, const double 
     }
 }
 
+/* The buffers of geometry(): inputs from in[0..7], outputs from out[0..5], shapes checked. */
+typedef struct {
+    const double *q, *len, *base_r, *base_p, *starts, *dirs, *radii;
+    const char *valid;
+    double *rot, *org, *ee, *dist, *s, *t;
+    Py_ssize_t nb, n, m;
+} Geometry;
+
+static int take_geometry(Buffers *bufs, PyObject *const *in, PyObject *const *out, Geometry *g) {
+    if (!(g->len = take(bufs, in[1], 'd', 0, -1, "lengths"))) return 0;
+    const Py_ssize_t n = g->n = items_of(bufs);
+    if (!(g->q = take(bufs, in[0], 'd', 0, -1, "angles"))) return 0;
+    const Py_ssize_t nb = g->nb = n ? items_of(bufs) / (2 * n) : 0;
+    if (nb * 2 * n != items_of(bufs)) {
+        PyErr_SetString(PyExc_ValueError, "angles must have shape (B, N, 2)");
+        return 0;
+    }
+    if (!(g->radii = take(bufs, in[6], 'd', 0, -1, "obstacle_radii"))) return 0;
+    const Py_ssize_t m = g->m = nb ? items_of(bufs) / nb : 0;
+    if (m * nb != items_of(bufs)) {
+        PyErr_SetString(PyExc_ValueError, "obstacle_radii must have shape (B, M)");
+        return 0;
+    }
+    return (g->base_r = take(bufs, in[2], 'd', 0, 9, "base_rotation")) &&
+           (g->base_p = take(bufs, in[3], 'd', 0, 3, "base_position")) &&
+           (g->starts = take(bufs, in[4], 'd', 0, nb * m * 3, "starts")) &&
+           (g->dirs = take(bufs, in[5], 'd', 0, nb * m * 3, "directions")) &&
+           (g->valid = take(bufs, in[7], '?', 0, nb * m, "valid")) &&
+           (g->rot = take(bufs, out[0], 'd', 1, nb * n * 9, "rotations_out")) &&
+           (g->org = take(bufs, out[1], 'd', 1, nb * n * 3, "origins_out")) &&
+           (g->ee = take(bufs, out[2], 'd', 1, nb * 3, "end_effector_out")) &&
+           (g->dist = take(bufs, out[3], 'd', 1, nb * n * m, "axis_distance_out")) &&
+           (g->s = take(bufs, out[4], 'd', 1, nb * n * m, "s_out")) &&
+           (g->t = take(bufs, out[5], 'd', 1, nb * n * m, "t_out"));
+}
+
+static void geometry_arm(const Geometry *g, Py_ssize_t k) {
+    const Py_ssize_t n = g->n, m = g->m;
+    frames_one(g->q + 2 * n * k, g->len, g->base_r, g->base_p, n, g->rot + 9 * n * k, g->org + 3 * n * k,
+               g->ee + 3 * k);
+    segment_gaps_one(g->rot + 9 * n * k, g->org + 3 * n * k, g->len, n, g->starts + 3 * m * k, g->dirs + 3 * m * k,
+                     g->radii + m * k, g->valid + m * k, m, g->dist + n * m * k, g->s + n * m * k,
+                     g->t + n * m * k);
+}
+
 static PyObject *k_geometry(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (!check_nargs(nargs, 14, "geometry")) return NULL;
     Buffers bufs = {.count = 0};
-    PyObject *result = NULL;
-    const double *len = take(&bufs, args[1], 'd', 0, -1, "lengths");
-    if (!len) goto done;
-    const Py_ssize_t n = items_of(&bufs);
-    const double *q = take(&bufs, args[0], 'd', 0, -1, "angles");
-    if (!q) goto done;
-    const Py_ssize_t nb = n ? items_of(&bufs) / (2 * n) : 0;
-    if (nb * 2 * n != items_of(&bufs)) {
-        PyErr_SetString(PyExc_ValueError, "angles must have shape (B, N, 2)");
-        goto done;
-    }
-    const double *base_r = take(&bufs, args[2], 'd', 0, 9, "base_rotation");
-    const double *base_p = base_r ? take(&bufs, args[3], 'd', 0, 3, "base_position") : NULL;
-    const double *radii = base_p ? take(&bufs, args[6], 'd', 0, -1, "obstacle_radii") : NULL;
-    if (!radii) goto done;
-    const Py_ssize_t m = nb ? items_of(&bufs) / nb : 0;
-    if (m * nb != items_of(&bufs)) {
-        PyErr_SetString(PyExc_ValueError, "obstacle_radii must have shape (B, M)");
-        goto done;
-    }
-    const double *starts = take(&bufs, args[4], 'd', 0, nb * m * 3, "starts");
-    const double *dirs = starts ? take(&bufs, args[5], 'd', 0, nb * m * 3, "directions") : NULL;
-    const char *valid = dirs ? take(&bufs, args[7], '?', 0, nb * m, "valid") : NULL;
-    double *rot = valid ? take(&bufs, args[8], 'd', 1, nb * n * 9, "rotations_out") : NULL;
-    double *org = rot ? take(&bufs, args[9], 'd', 1, nb * n * 3, "origins_out") : NULL;
-    double *ee = org ? take(&bufs, args[10], 'd', 1, nb * 3, "end_effector_out") : NULL;
-    double *dist = ee ? take(&bufs, args[11], 'd', 1, nb * n * m, "axis_distance_out") : NULL;
-    double *s = dist ? take(&bufs, args[12], 'd', 1, nb * n * m, "s_out") : NULL;
-    double *t = s ? take(&bufs, args[13], 'd', 1, nb * n * m, "t_out") : NULL;
-    if (!t) goto done;
-    for (Py_ssize_t k = 0; k < nb; k++) {
-        frames_one(q + 2 * n * k, len, base_r, base_p, n, rot + 9 * n * k, org + 3 * n * k, ee + 3 * k);
-        segment_gaps_one(rot + 9 * n * k, org + 3 * n * k, len, n, starts + 3 * m * k, dirs + 3 * m * k,
-                         radii + m * k, valid + m * k, m, dist + n * m * k, s + n * m * k, t + n * m * k);
-    }
-    result = Py_NewRef(Py_None);
-done:
+    Geometry g = {0};
+    const int ok = take_geometry(&bufs, args, args + 8, &g);
+    if (ok)
+        for (Py_ssize_t k = 0; k < g.nb; k++) geometry_arm(&g, k);
     release(&bufs);
-    return result;
+    return ok ? Py_NewRef(Py_None) : NULL;
 }
 
 /* ---- sense ----------------------------------------------------------------------------------
@@ -315,54 +327,28 @@ static PyObject *k_read(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     a.tolerance = PyFloat_AsDouble(args[12]);
     if (a.tolerance == -1.0 && PyErr_Occurred()) return NULL;
     Buffers bufs = {.count = 0};
-    PyObject *result = NULL;
-    if (!(a.len = take(&bufs, args[1], 'd', 0, -1, "lengths"))) goto done;
-    const Py_ssize_t n = a.n = items_of(&bufs);
-    const double *q = take(&bufs, args[0], 'd', 0, -1, "angles");
-    if (!q) goto done;
-    const Py_ssize_t nb = n ? items_of(&bufs) / (2 * n) : 0;
-    if (nb * 2 * n != items_of(&bufs)) {
-        PyErr_SetString(PyExc_ValueError, "angles must have shape (B, N, 2)");
-        goto done;
-    }
-    const double *radii = take(&bufs, args[6], 'd', 0, -1, "obstacle_radii");
-    if (!radii) goto done;
-    const Py_ssize_t m = a.m = nb ? items_of(&bufs) / nb : 0;
-    if (m * nb != items_of(&bufs)) {
-        PyErr_SetString(PyExc_ValueError, "obstacle_radii must have shape (B, M)");
-        goto done;
-    }
-    const double *base_r = take(&bufs, args[2], 'd', 0, 9, "base_rotation");
-    const double *base_p = base_r ? take(&bufs, args[3], 'd', 0, 3, "base_position") : NULL;
-    const double *starts = base_p ? take(&bufs, args[4], 'd', 0, nb * m * 3, "starts") : NULL;
-    const double *dirs = starts ? take(&bufs, args[5], 'd', 0, nb * m * 3, "directions") : NULL;
-    const char *valid = dirs ? take(&bufs, args[7], '?', 0, nb * m, "valid") : NULL;
-    const double *goal = valid ? take(&bufs, args[8], 'd', 0, nb * 3, "goal") : NULL;
-    if (!goal || !(a.link_r = take(&bufs, args[9], 'd', 0, n, "link_radii"))) goto done;
-    if (!(a.range = take(&bufs, args[10], 'd', 0, n, "sensor_range"))) goto done;
-    if (!(a.limit = take(&bufs, args[11], 'd', 0, n, "joint_limit"))) goto done;
-    double *rot = take(&bufs, args[13], 'd', 1, nb * n * 9, "rotations_out");
-    double *org = rot ? take(&bufs, args[14], 'd', 1, nb * n * 3, "origins_out") : NULL;
-    double *ee = org ? take(&bufs, args[15], 'd', 1, nb * 3, "end_effector_out") : NULL;
-    double *dist = ee ? take(&bufs, args[16], 'd', 1, nb * n * m, "axis_distance_out") : NULL;
-    double *sp = dist ? take(&bufs, args[17], 'd', 1, nb * n * m, "s_out") : NULL;
-    double *tp = sp ? take(&bufs, args[18], 'd', 1, nb * n * m, "t_out") : NULL;
+    Geometry g = {0};
     SenseOut o;
-    if (!tp || !take_sense_outputs(&bufs, args + 19, nb, n, &o)) goto done;
-    for (Py_ssize_t k = 0; k < nb; k++) {
-        const Py_ssize_t nm = n * m;
-        double *r = rot + 9 * n * k, *p = org + 3 * n * k, *e = ee + 3 * k;
-        frames_one(q + 2 * n * k, a.len, base_r, base_p, n, r, p, e);
-        segment_gaps_one(r, p, a.len, n, starts + 3 * m * k, dirs + 3 * m * k, radii + m * k, valid + m * k, m,
-                         dist + nm * k, sp + nm * k, tp + nm * k);
-        sense_arm(&a, q + 2 * n * k, r, p, e, goal + 3 * k, dist + nm * k, sp + nm * k, tp + nm * k,
-                  starts + 3 * m * k, dirs + 3 * m * k, radii + m * k, o.distance + k, o.prox + n * k,
-                  o.point + 3 * n * k, o.odist + n * k, o.clear + k, o.saturated + k);
+    const double *goal = NULL;
+    int ok = take_geometry(&bufs, args, args + 13, &g);
+    const Py_ssize_t nb = g.nb, n = g.n, m = g.m;
+    ok = ok && (goal = take(&bufs, args[8], 'd', 0, nb * 3, "goal")) &&
+         (a.link_r = take(&bufs, args[9], 'd', 0, n, "link_radii")) &&
+         (a.range = take(&bufs, args[10], 'd', 0, n, "sensor_range")) &&
+         (a.limit = take(&bufs, args[11], 'd', 0, n, "joint_limit")) && take_sense_outputs(&bufs, args + 19, nb, n, &o);
+    if (ok) {
+        a.len = g.len, a.n = n, a.m = m;
+        for (Py_ssize_t k = 0; k < nb; k++) {
+            const Py_ssize_t nm = n * m;
+            geometry_arm(&g, k);
+            sense_arm(&a, g.q + 2 * n * k, g.rot + 9 * n * k, g.org + 3 * n * k, g.ee + 3 * k, goal + 3 * k,
+                      g.dist + nm * k, g.s + nm * k, g.t + nm * k, g.starts + 3 * m * k, g.dirs + 3 * m * k,
+                      g.radii + m * k, o.distance + k, o.prox + n * k, o.point + 3 * n * k, o.odist + n * k,
+                      o.clear + k, o.saturated + k);
+        }
     }
-    result = Py_NewRef(Py_None);
-done:
     release(&bufs);
-    return result;
+    return ok ? Py_NewRef(Py_None) : NULL;
 }
 
 /* ---- observations ----------------------------------------------------------------------------

@@ -378,7 +378,18 @@ def geometry(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstac
         return _geometry_numpy(angles, constants, obstacles)
     angles = np.ascontiguousarray(angles, dtype=float)
     pose = _empty_geometry(angles.shape[0], angles.shape[1], obstacles.count)
-    compiled.geometry(
+    compiled.geometry(*_geometry_inputs(angles, constants, obstacles), *_geometry_outputs(pose))
+    return pose
+
+
+def _empty_geometry(b: int, n: int, m: int) -> Geometry:
+    """Uninitialised :class:`Geometry` arrays for ``b`` arms, ``n`` modules, ``m`` obstacles (kernel outputs)."""
+    return Geometry(np.empty((b, n, 3, 3)), np.empty((b, n, 3)), np.empty((b, 3)), *np.empty((3, b, n, m)))
+
+
+def _geometry_inputs(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles) -> tuple:
+    """The compiled ``geometry``/``read`` kernels' first eight arguments, in their order."""
+    return (
         angles,
         constants.lengths,
         constants.base_rotation,
@@ -387,6 +398,12 @@ def geometry(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstac
         obstacles.directions,
         obstacles.radii,
         obstacles.valid,
+    )
+
+
+def _geometry_outputs(pose: Geometry) -> tuple:
+    """The arrays the compiled kernels write a :class:`Geometry` into, in their order."""
+    return (
         pose.rotations,
         pose.origins,
         pose.end_effector,
@@ -394,12 +411,6 @@ def geometry(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstac
         pose.axis_parameter,
         pose.core_parameter,
     )
-    return pose
-
-
-def _empty_geometry(b: int, n: int, m: int) -> Geometry:
-    """Uninitialised :class:`Geometry` arrays for ``b`` arms, ``n`` modules, ``m`` obstacles (kernel outputs)."""
-    return Geometry(np.empty((b, n, 3, 3)), np.empty((b, n, 3)), np.empty((b, 3)), *np.empty((3, b, n, m)))
 
 
 def _geometry_numpy(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles) -> Geometry:
@@ -493,25 +504,8 @@ def read(
     arm = (constants.radii, constants.sensor_range, constants.joint_limit, _SATURATION_TOLERANCE)
     if pose is None:  # geometry and sensing in one kernel call
         pose = _empty_geometry(b, n, obstacles.count)
-        compiled.read(
-            angles,
-            constants.lengths,
-            constants.base_rotation,
-            constants.base_position,
-            obstacles.starts,
-            obstacles.directions,
-            obstacles.radii,
-            obstacles.valid,
-            goal,
-            *arm,
-            pose.rotations,
-            pose.origins,
-            pose.end_effector,
-            pose.axis_distance,
-            pose.axis_parameter,
-            pose.core_parameter,
-            *sensors,
-        )
+        inputs = _geometry_inputs(angles, constants, obstacles)
+        compiled.read(*inputs, goal, *arm, *_geometry_outputs(pose), *sensors)
     else:
         compiled.sense(
             angles,
