@@ -491,7 +491,8 @@ def read(
     if compiled is None:
         if pose is None:
             pose = geometry(angles, constants, obstacles)
-        return _read_numpy(angles, velocities, contacts, goal, constants, obstacles, pose)
+        sensors = _sensors_numpy(angles, goal, constants, obstacles, pose)
+        return _readings(angles, velocities, contacts, pose, *sensors)
     angles = np.ascontiguousarray(angles, dtype=float)
     goal = np.ascontiguousarray(goal, dtype=float)
     b, n = angles.shape[0], angles.shape[1]
@@ -523,6 +524,22 @@ def read(
             obstacles.radii,
             *sensors,
         )
+    return _readings(angles, velocities, contacts, pose, *sensors)
+
+
+def _readings(
+    angles: np.ndarray,
+    velocities: np.ndarray,
+    contacts: np.ndarray,
+    pose: Geometry,
+    distance: np.ndarray,
+    proximity: np.ndarray,
+    obstacle_point: np.ndarray,
+    obstacle_distance: np.ndarray,
+    clearance: np.ndarray,
+    saturated: np.ndarray,
+) -> Readings:
+    """A :class:`Readings` from the joint state, the pose and the six sensor arrays of ``sense``."""
     return Readings(
         angles=angles,
         velocities=velocities,
@@ -539,17 +556,12 @@ def read(
     )
 
 
-def _read_numpy(
-    angles: np.ndarray,
-    velocities: np.ndarray,
-    contacts: np.ndarray,
-    goal: np.ndarray,
-    constants: ArmConstants,
-    obstacles: BatchObstacles,
-    pose: Geometry,
-) -> Readings:
-    """The numpy reference of :func:`read` (given the pose)."""
-    rotations, origins, ee = pose.rotations, pose.origins, pose.end_effector
+def _sensors_numpy(
+    angles: np.ndarray, goal: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles, pose: Geometry
+) -> tuple[np.ndarray, ...]:
+    """The numpy reference of the compiled ``sense`` kernel: distance, proximity, sensed points,
+    obstacle distances, clearance and saturated-joint counts of ``pose``."""
+    ee = pose.end_effector
     b, n = angles.shape[0], angles.shape[1]
     sensor_range = constants.sensor_range
     delta = goal - ee
@@ -568,20 +580,7 @@ def _read_numpy(
         obstacle_point = _sensed_points(flat[proximity.ravel()], proximity, constants, obstacles, pose)
         obstacle_distance = np.minimum(np.maximum(nearest_distance, 0.0), sensor_range)
         clearance = (nearest_distance - constants.radii).min(axis=1)
-    return Readings(
-        angles=angles,
-        velocities=velocities,
-        rotations=rotations,
-        origins=origins,
-        end_effector=ee,
-        distance=distance,
-        proximity=proximity,
-        obstacle_point=obstacle_point,
-        obstacle_distance=obstacle_distance,
-        clearance=clearance,
-        contacts=contacts,
-        saturated_joints=saturated_joints(angles, constants),
-    )
+    return distance, proximity, obstacle_point, obstacle_distance, clearance, saturated_joints(angles, constants)
 
 
 def observation_matrix(
