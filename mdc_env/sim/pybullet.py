@@ -21,11 +21,13 @@ and, if a contact drove a joint beyond its limits, solved again with that joint 
 at the limit it broke (:meth:`PyBulletSim._resolve_within_limits`). In free motion
 the motors track their commands exactly and the check never fires.
 
-Where no obstacle is within a control step's reach (the env passes the arm's clearance),
-arms of four or more modules are driven by computed torques instead: per physics substep
-the inverse dynamics of the whole arm gives the torques that reach the commanded joint
-velocities, the same motion to 1e-9 rad at a cost linear in the number of joints, where
-the velocity motors' LCP grows faster (:meth:`PyBulletSim._step_computed_torque`).
+Arms of four or more modules are driven by computed torques while no link touches an
+obstacle: per physics substep the inverse dynamics of the whole arm gives the torques that
+reach the commanded joint velocities, the same motion to 1e-9 rad at a cost linear in the
+number of joints, where the velocity motors' LCP grows faster. A substep in which a link
+touches an obstacle is taken back and the velocity motors, checked as above, take the rest
+of that control step; so do they where a torque would exceed its motor's
+(:meth:`PyBulletSim._computed_torque_substeps`).
 """
 
 from __future__ import annotations
@@ -108,9 +110,9 @@ class PyBulletSim:
         solver_iterations: constraint solver iterations per physics step.
         gravity: world gravity (m/s²).
         gui: connect to the PyBullet GUI instead of DIRECT.
-        computed_torque: in free space (no obstacle within a step's reach) drive the joints of
-            arms of 4 or more modules by inverse-dynamics torques instead of velocity motors: the
-            same motion, at a cost linear in the number of joints (see :meth:`_step_computed_torque`).
+        computed_torque: while no link touches an obstacle, drive the joints of arms of 4 or more
+            modules by inverse-dynamics torques instead of velocity motors: the same motion, at a
+            cost linear in the number of joints (see :meth:`_computed_torque_substeps`).
     """
 
     def __init__(
@@ -356,19 +358,24 @@ class PyBulletSim:
         near = bool(self._obstacle_ids) and (
             self._within_reach() if clearance is None else clearance < self._reach_per_step
         )
-        if not near and self.computed_torque and self._num_modules >= _COMPUTED_TORQUE_MIN_MODULES:
-            # No link can reach an obstacle within this step: free space, computed torques.
-            self._step_computed_torque(targets, forces)
-            return
+        done, state, contact = 0, self._state, False
+        if self.computed_torque and self._num_modules >= _COMPUTED_TORQUE_MIN_MODULES:
+            # Computed torques for as long as no link touches an obstacle and no motor saturates.
+            done, state, contact = self._computed_torque_substeps(targets, forces)
+            if done == self.substeps:
+                return
+        # The velocity motors take the (rest of the) step: their LCP resolves contacts and
+        # saturation consistently; the solver is regularised where contacts may come.
         self._torque_mode = False
         self._motors(targets, forces)
-        self._regularize(near)
+        self._regularize(near or contact)
         # Contacts are collected after every substep: PyBullet reports only the current
         # ones, and a link can touch and leave an obstacle within one control step.
         touching: set[tuple[int, int]] = set()
-        state, self._state = self._state, None
+        self._state = None
+        remaining = self.substeps - done
         if not self._obstacle_ids:
-            for _ in range(self.substeps):
+            for _ in range(remaining):
                 pybullet.stepSimulation(physicsClientId=cid)
             self._touching = touching
             return
@@ -380,7 +387,7 @@ class PyBulletSim:
         before = state  # the exact joint state before the next substep, when known
         perturbed = False
         arm_id, contact_points = self._arm_id, pybullet.getContactPoints
-        for _ in range(self.substeps):
+        for _ in range(remaining):
             pybullet.stepSimulation(physicsClientId=cid)
             points = contact_points(bodyA=arm_id, physicsClientId=cid)
             if not (perturbed or points):  # contact-free (the common case): no Python-level work
@@ -405,14 +412,21 @@ class PyBulletSim:
         self._state = before
         self._touching = touching
 
-    def _step_computed_torque(self, targets: list[float], forces: list[float]) -> None:
-        """One control step in free space, each joint driven by the torque that reaches its target now.
+    def _computed_torque_substeps(
+        self, targets: list[float], forces: list[float]
+    ) -> tuple[int, tuple[list[float], list[float]] | None, bool]:
+        """Drive each joint by the torque that reaches its target now, substep by substep.
 
         Per physics substep the inverse dynamics of the whole arm (gravity and coupling included)
         gives the torques that bring every joint to its target velocity within the substep. This
         tracks the commands exactly, as the velocity motors do, but costs PyBullet linear time in
         the number of joints instead of an LCP solve over every motor (``benchmarks/scaling.py``).
-        Velocity motors take over near obstacles and whenever a torque would exceed its motor's.
+        It stops before a substep whose torques would exceed a motor's, and takes back a substep in
+        which a link touched an obstacle (its joints are reset to where they were): from there the
+        velocity motors, which resolve contacts and saturation consistently, take the rest of the step.
+
+        Returns the substeps done, the exact joint state after them (our joint order) and whether
+        a contact stopped them.
         """
         cid, arm = self._cid, self._arm_id
         if not self._torque_mode:
@@ -422,7 +436,8 @@ class PyBulletSim:
             )
             self._torque_mode = True
         self._regularize(False)
-        # PyBullet's inverse dynamics takes every joint in index order: ours are pairwise swapped.
+        # PyBullet's inverse dynamics takes every joint in index order: ours are pairwise swapped
+        # (an involution, so the same list maps both ways).
         order = self._joints
         target = [targets[k] for k in order]
         limit = [forces[k] for k in order]
@@ -433,32 +448,27 @@ class PyBulletSim:
             q, v = self._joint_lists(indices)
         else:
             q, v = [state[0][k] for k in order], [state[1][k] for k in order]
-        touching: set[tuple[int, int]] = set()
+        obstacles = bool(self._obstacle_ids)
+        self._touching = set()
         for done in range(self.substeps):
             accelerations = [(t - x) * rate for t, x in zip(target, v, strict=True)]
             torques = pybullet.calculateInverseDynamics(arm, q, v, accelerations, physicsClientId=cid)
             if any(abs(x) > f for x, f in zip(torques, limit, strict=True)):
                 # A motor would saturate: clipping its torque alone would leave the others' torques,
-                # planned with it, to fling the light gimbal links. The velocity motors' LCP shares
-                # out saturation consistently, so they take the rest of this step.
-                self._motors(targets, forces)
-                self._torque_mode = False
-                for _ in range(self.substeps - done):
-                    pybullet.stepSimulation(physicsClientId=cid)
-                    if self._obstacle_ids:
-                        touching.update(self._touching_pairs())
-                self._touching = touching
-                self._state = None
-                return
+                # planned with it, to fling the light gimbal links.
+                return done, ([q[k] for k in order], [v[k] for k in order]), False
             pybullet.setJointMotorControlArray(
                 arm, indices, pybullet.TORQUE_CONTROL, forces=torques, physicsClientId=cid
             )
             pybullet.stepSimulation(physicsClientId=cid)
-            if self._obstacle_ids:
-                touching.update(self._touching_pairs())
+            if obstacles and pybullet.getContactPoints(bodyA=arm, physicsClientId=cid):
+                pybullet.resetJointStatesMultiDof(
+                    arm, indices, targetValues=[[x] for x in q], targetVelocities=[[x] for x in v], physicsClientId=cid
+                )
+                return done, ([q[k] for k in order], [v[k] for k in order]), True
             q, v = self._joint_lists(indices)
-        self._touching = touching
         self._state = ([q[k] for k in order], [v[k] for k in order])
+        return self.substeps, self._state, False
 
     def _regularize(self, on: bool) -> None:
         """Run the solver with or without :data:`_GLOBAL_CFM` (a call only when it changes)."""
