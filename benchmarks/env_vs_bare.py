@@ -5,8 +5,10 @@ out here with raw pybullet calls on the same world (built by the same backend, s
 arm, obstacles, solver and time step are identical): one motor command for all
 joints, ``k`` physics substeps, joint and link state reads, one closest-points query
 per obstacle (the proximity sensors) and a contact query after every substep. It replays exactly the
-joint velocities the env commanded, with the solver settings the env used at each step,
-so both do the same physics. The env in addition
+joint velocities the env commanded, with the solver settings the env used at each step and,
+for steps the env drove by computed torques (arms of 4+ modules while no link touches), the
+same control written out: per substep the inverse dynamics' torques, a torque command, the
+substep and a joint read. So both do the same physics. The env in addition
 parses the action dict, applies the actuator limits, computes kinematics, proximity,
 observations, reward and infos.
 
@@ -46,16 +48,18 @@ def _env(physics_dt: float):
     return mdc_env.parallel_env(scenario=SCENARIO, physics_dt=physics_dt, max_cycles=10**9, terminate_on_success=False)
 
 
-def _commanded_velocities(physics_dt: float, actions) -> list[tuple[list[float], float]]:
-    """Per step, the joint velocities the env's actuator model commanded for ``actions`` and the
-    solver's constraint mixing (CFM) it stepped with: what the bare loop replays."""
+def _commanded_velocities(physics_dt: float, actions) -> list[tuple[list[float], float, bool]]:
+    """Per step, the joint velocities the env's actuator model commanded for ``actions``, the
+    solver's constraint mixing (CFM) it stepped with and whether computed torques drove the
+    whole step: what the bare loop replays."""
     env = _env(physics_dt)
     env.reset(seed=0)
     out = []
     for act in actions:
         env.step(act)
-        cfm = _GLOBAL_CFM if env._sim._regularized else 0.0  # PyBullet does not report it back
-        out.append((env._sim.joint_state()[1].reshape(-1).tolist(), cfm))
+        sim = env._sim
+        cfm = _GLOBAL_CFM if sim._regularized else 0.0  # PyBullet does not report it back
+        out.append((sim.joint_state()[1].reshape(-1).tolist(), cfm, sim._torque_mode))
     env.close()
     return out
 
@@ -92,23 +96,61 @@ def bare_case(physics_dt: float, actions, block: int | None = None):
     substeps = sim.substeps
     velocities = _commanded_velocities(physics_dt, actions)[:block]
     start = env.episode.joint_angles
+    order = sim._joints  # our joint order ↔ PyBullet's index order (a pairwise swap)
+    indices = list(range(len(order)))
+    rate = 1.0 / sim.physics_dt
+    zero = [0.0] * len(order)
+
+    def torque_substeps(v: list[float]) -> None:
+        """Computed-torque control, written out: per substep the inverse dynamics' torques that reach v."""
+        target = [v[k] for k in order]
+        states = pybullet.getJointStates(arm_id, indices, physicsClientId=cid)
+        q, qd = [x[0] for x in states], [x[1] for x in states]
+        for _ in range(substeps):
+            accelerations = [(t - x) * rate for t, x in zip(target, qd, strict=True)]
+            tau = pybullet.calculateInverseDynamics(arm_id, q, qd, accelerations, physicsClientId=cid)
+            pybullet.setJointMotorControlArray(
+                arm_id, indices, pybullet.TORQUE_CONTROL, forces=tau, physicsClientId=cid
+            )
+            pybullet.stepSimulation(physicsClientId=cid)
+            pybullet.getContactPoints(bodyA=arm_id, physicsClientId=cid)
+            states = pybullet.getJointStates(arm_id, indices, physicsClientId=cid)
+            q, qd = [x[0] for x in states], [x[1] for x in states]
 
     def run() -> float:
         sim.set_joint_state(start, np.zeros_like(start))
-        state = {"cfm": None}
+        state = {"cfm": None, "torque": None}
 
         def work() -> int:
-            for v, cfm in velocities:
+            for v, cfm, torque in velocities:
                 if cfm != state["cfm"]:  # the same solver settings as the env, changed when the env changed them
                     pybullet.setPhysicsEngineParameter(globalCFM=cfm, physicsClientId=cid)
                     state["cfm"] = cfm
-                pybullet.setJointMotorControlArray(
-                    arm_id, joints, pybullet.VELOCITY_CONTROL, targetVelocities=v, forces=torques, physicsClientId=cid
-                )
-                for _ in range(substeps):
-                    pybullet.stepSimulation(physicsClientId=cid)
-                    # The env collects contacts after every substep (a link can touch and leave within a step).
-                    pybullet.getContactPoints(bodyA=arm_id, physicsClientId=cid)
+                if torque:
+                    if state["torque"] is not True:  # motors off, as the env switches them
+                        pybullet.setJointMotorControlArray(
+                            arm_id,
+                            joints,
+                            pybullet.VELOCITY_CONTROL,
+                            targetVelocities=zero,
+                            forces=zero,
+                            physicsClientId=cid,
+                        )
+                    torque_substeps(v)
+                else:
+                    pybullet.setJointMotorControlArray(
+                        arm_id,
+                        joints,
+                        pybullet.VELOCITY_CONTROL,
+                        targetVelocities=v,
+                        forces=torques,
+                        physicsClientId=cid,
+                    )
+                    for _ in range(substeps):
+                        pybullet.stepSimulation(physicsClientId=cid)
+                        # The env collects contacts after every substep (a link can touch and leave within a step).
+                        pybullet.getContactPoints(bodyA=arm_id, physicsClientId=cid)
+                state["torque"] = torque
                 pybullet.getJointStates(arm_id, joints, physicsClientId=cid)
                 pybullet.getLinkStates(arm_id, links, physicsClientId=cid)
                 for body in obstacles:

@@ -160,6 +160,27 @@ def test_free_space_computed_torques_move_the_arm_exactly_as_the_velocity_motors
     np.testing.assert_allclose(trajectories[0], trajectories[1], rtol=0, atol=1e-9)  # rad, rad/s
 
 
+def test_near_obstacles_computed_torques_move_the_arm_as_the_velocity_motors_until_it_touches(make_env):
+    # paper_two_bars keeps its arm within a step's reach of a bar: before any contact the computed
+    # torques drive it, with the velocity motors' motion (the reference) to 1e-9 rad.
+    trajectories = []
+    for computed in (True, False):
+        env = make_env(scenario="paper_two_bars", max_cycles=30, terminate_on_success=False)
+        env._sim.computed_torque = computed
+        env.reset(seed=0)
+        t = np.arange(30)[:, None, None] * 0.1
+        rates = 0.6 * np.sin(0.8 * t + np.arange(12).reshape(1, 6, 2))
+        rows, near = [], 0
+        for step in range(30):
+            near += env._readings.clearance[0] < env._sim._reach_per_step
+            _, _, _, _, infos = env.step({f"module_{i}": rates[step, i] for i in range(6)})
+            assert infos["module_0"]["collisions"] == 0
+            rows.append(np.concatenate(env._sim.joint_state()))
+        assert near == 30 and env._sim._torque_mode is computed
+        trajectories.append(np.array(rows))
+    np.testing.assert_allclose(trajectories[0], trajectories[1], rtol=0, atol=1e-9)  # rad, rad/s
+
+
 def test_backend_stepped_without_a_clearance_finds_the_nearby_bar_itself_and_keeps_the_speed_limit():
     # The env passes its clearance to the backend; used on its own, the backend queries PyBullet.
     arm = uniform_arm(6, SIMULATION_MODULE)

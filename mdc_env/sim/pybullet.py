@@ -36,6 +36,7 @@ import contextlib
 import ctypes
 import io
 import math
+import operator
 import os
 import sys
 from collections.abc import Iterator, Sequence
@@ -453,7 +454,7 @@ class PyBulletSim:
         for done in range(self.substeps):
             accelerations = [(t - x) * rate for t, x in zip(target, v, strict=True)]
             torques = pybullet.calculateInverseDynamics(arm, q, v, accelerations, physicsClientId=cid)
-            if any(abs(x) > f for x, f in zip(torques, limit, strict=True)):
+            if not all(map(operator.le, map(abs, torques), limit)):  # C-level loops: this runs every substep
                 # A motor would saturate: clipping its torque alone would leave the others' torques,
                 # planned with it, to fling the light gimbal links.
                 return done, ([q[k] for k in order], [v[k] for k in order]), False
