@@ -1,7 +1,9 @@
 """Cost per env step against module count (2 → 32) and obstacle count (0 → 16), with fitted slopes.
 
 Module sweep: ``random_reach`` with ``num_modules`` identical 100 mm modules, no
-obstacles. Obstacle sweep: the 6-module arm with ``k`` spheres on a ring outside its
+obstacles; for PyBullet also with one sphere 80 mm beyond the arm's full reach (never
+touched, but within the bound on how far a step can move the arm, where the env used to
+switch to velocity motors). Obstacle sweep: the 6-module arm with ``k`` spheres on a ring outside its
 reach (so they are sensed and queried every step but never touched: the figure is the
 per-obstacle query cost, not contact dynamics). Both take a fixed smooth command
 (sinusoids). Each sweep is timed interleaved; a least-squares line is fitted to µs
@@ -121,6 +123,16 @@ def main() -> None:
             "modules",
             modules,
             {n: _case(args.steps, motors=True, scenario="random_reach", num_modules=n) for n in modules},
+            args.rounds,
+        )
+        _sweep(
+            "module count, one sphere beyond the reach but within a step's reach bound (velocity motors before)",
+            "modules",
+            modules,
+            {
+                n: _case(args.steps, scenario="random_reach", num_modules=n, obstacles=_ring(1, radius=0.1 * n + 0.08))
+                for n in modules
+            },
             args.rounds,
         )
     obstacles = [0, 1, 2, 4, 8, 16]
