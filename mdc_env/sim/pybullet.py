@@ -234,6 +234,8 @@ class PyBulletSim:
         self._hold_torque = _HOLD_TORQUE_FACTOR * max(self._torques)
         self._none_held = [False] * (2 * n)
         self._indices = list(range(2 * n))
+        # Our joint order ↔ PyBullet's index order, a pairwise swap (an involution: one map both ways).
+        self._reorder = operator.itemgetter(*self._joints)
         # Each joint turns at most max_velocity; a point moves at most that times its distance from the joint.
         chain = np.cumsum(arm.lengths[::-1])[::-1] + max(m.radius for m in arm.modules)
         self._reach_per_step = self.control_dt * float(2.0 * np.sum(arm.column("max_velocity") * chain))
@@ -437,18 +439,16 @@ class PyBulletSim:
             )
             self._torque_mode = True
         self._regularize(False)
-        # PyBullet's inverse dynamics takes every joint in index order: ours are pairwise swapped
-        # (an involution, so the same list maps both ways).
-        order = self._joints
-        target = [targets[k] for k in order]
-        limit = [forces[k] for k in order]
+        # PyBullet's inverse dynamics takes every joint in index order: ours are pairwise swapped.
+        reorder = self._reorder
+        target, limit = reorder(targets), reorder(forces)
         indices = self._indices
         rate = 1.0 / self.physics_dt
         state = self._state
         if state is None:
             q, v = self._joint_lists(indices)
         else:
-            q, v = [state[0][k] for k in order], [state[1][k] for k in order]
+            q, v = list(reorder(state[0])), list(reorder(state[1]))
         obstacles = bool(self._obstacle_ids)
         self._touching = set()
         for done in range(self.substeps):
@@ -457,7 +457,7 @@ class PyBulletSim:
             if not all(map(operator.le, map(abs, torques), limit)):  # C-level loops: this runs every substep
                 # A motor would saturate: clipping its torque alone would leave the others' torques,
                 # planned with it, to fling the light gimbal links.
-                return done, ([q[k] for k in order], [v[k] for k in order]), False
+                return done, (list(reorder(q)), list(reorder(v))), False
             pybullet.setJointMotorControlArray(
                 arm, indices, pybullet.TORQUE_CONTROL, forces=torques, physicsClientId=cid
             )
@@ -466,9 +466,9 @@ class PyBulletSim:
                 pybullet.resetJointStatesMultiDof(
                     arm, indices, targetValues=[[x] for x in q], targetVelocities=[[x] for x in v], physicsClientId=cid
                 )
-                return done, ([q[k] for k in order], [v[k] for k in order]), True
+                return done, (list(reorder(q)), list(reorder(v))), True
             q, v = self._joint_lists(indices)
-        self._state = ([q[k] for k in order], [v[k] for k in order])
+        self._state = (list(reorder(q)), list(reorder(v)))
         return self.substeps, self._state, False
 
     def _regularize(self, on: bool) -> None:
