@@ -19,6 +19,7 @@ ratio and the env's Python overhead, for several substep counts.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import statistics
 import subprocess
@@ -220,6 +221,7 @@ def instructions_per_step(case: str, physics_dt: float, short: int = 40, long: i
                 ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", *command],
                 check=True,
                 capture_output=True,
+                env={**os.environ, "PYTHONHASHSEED": "0"},  # string hashing, hence dict probing, fixed
             )
             summary = next(line for line in out.read_text().splitlines() if line.startswith(("summary:", "totals:")))
             counts.append(int(summary.split()[1]))
