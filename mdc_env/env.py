@@ -235,6 +235,9 @@ class ModularArmEnv(ParallelEnv):
             solver_iterations=int(solver_iterations),
             gui=render_mode == "human",
         )
+        # A backend that keeps the geometry at its current angles (the kinematic one) offers it as
+        # ``pose``; asked once here (a missing attribute costs an exception on every step).
+        self._sim_has_pose = hasattr(type(self._sim), "pose") or "pose" in getattr(self._sim, "__dict__", {})
         self.control_dt = float(control_dt)
         if backend == "pybullet":
             self._warn_if_too_weak(self.scenario.arm)
@@ -500,8 +503,7 @@ class ModularArmEnv(ParallelEnv):
     def _read(self) -> core.Readings:
         angles, velocities = self._sim.joint_state()
         contacts = self._sim.contacts()
-        # A backend that already has the geometry at these angles (the kinematic one) offers it as ``pose``.
-        pose = getattr(self._sim, "pose", None)
+        pose = self._sim.pose if self._sim_has_pose else None
         return core.read(
             angles[None], velocities[None], contacts[None], self._goal, self._constants, self._obstacles, pose
         )

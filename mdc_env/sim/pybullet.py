@@ -584,9 +584,8 @@ class PyBulletSim:
         self._require()
         if self._state is None:
             self._state = self._joint_lists()
-        q, v = self._state
-        n = self._num_modules
-        return np.array(q).reshape(n, 2), np.array(v).reshape(n, 2)
+        angles, velocities = np.array(self._state).reshape(2, self._num_modules, 2)  # one conversion
+        return angles, velocities
 
     def _touching_pairs(self, points: tuple | None = None) -> set[tuple[int, int]]:
         """(module, obstacle body) pairs in contact now (from the arm's contact ``points``, if already queried)."""
