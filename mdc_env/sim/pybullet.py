@@ -417,7 +417,7 @@ class PyBulletSim:
 
     def _computed_torque_substeps(
         self, targets: list[float], forces: list[float]
-    ) -> tuple[int, tuple[list[float], list[float]] | None, bool]:
+    ) -> tuple[int, tuple[list[float], list[float]], bool]:
         """Drive each joint by the torque that reaches its target now, substep by substep.
 
         Per physics substep the inverse dynamics of the whole arm (gravity and coupling included)
