@@ -1,6 +1,6 @@
 """Run every performance benchmark in turn and print their tables (what docs/performance.md shows).
 
-Run: ``python -m benchmarks.run_all`` (about 4 minutes on 2 cores). Each benchmark
+Run: ``python -m benchmarks.run_all`` (about a minute on 2 cores). Each benchmark
 is a separate process (``python -m benchmarks.<name>``); PyBullet's own console
 chatter is filtered out.
 """
