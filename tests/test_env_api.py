@@ -162,6 +162,22 @@ def test_rgb_array_render_of_the_parallel_env(make_env):
     assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 10  # arm, bars and background are drawn
 
 
+def test_only_envs_that_render_build_visual_shapes(make_env):
+    # Visual shapes are about half of a reset's cost; an env that never renders skips them, and
+    # PyBullet then shows only the plain white shapes it derives from the collision shapes.
+    import pybullet
+
+    white = (1.0, 1.0, 1.0, 1.0)
+    for render_mode, coloured in ((None, False), ("rgb_array", True)):
+        env = make_env(render_mode=render_mode, scenario="paper_two_bars")
+        env.reset(seed=0)
+        sim = env._sim
+        links = pybullet.getVisualShapeData(sim._arm_id, physicsClientId=sim._cid)[1::2]  # the module links
+        obstacles = [pybullet.getVisualShapeData(body, physicsClientId=sim._cid)[0] for body in sim._obstacle_ids]
+        colours = [tuple(shape[7]) for shape in (*links, *obstacles)]
+        assert all((colour != white) is coloured for colour in colours), (render_mode, colours)
+
+
 def test_render_without_mode_warns_and_returns_none(make_env):
     env = make_env()
     env.reset(seed=0)

@@ -169,9 +169,9 @@ class KinematicSim:
 
     Args:
         control_dt: control period (s).
-        physics_dt, solver_iterations, gui: accepted for interface compatibility with
-            :class:`~mdc_env.sim.pybullet.PyBulletSim` and ignored (the integration is exact
-            for a constant velocity over the control period).
+        physics_dt, solver_iterations, gui, visual_shapes: accepted for interface compatibility
+            with :class:`~mdc_env.sim.pybullet.PyBulletSim` and ignored (the integration is exact
+            for a constant velocity over the control period; pictures are drawn with matplotlib).
     """
 
     def __init__(
@@ -180,6 +180,7 @@ class KinematicSim:
         physics_dt: float | None = None,
         solver_iterations: int | None = None,
         gui: bool = False,
+        visual_shapes: bool = True,
     ) -> None:
         if gui:
             raise ValueError("the kinematic backend has no GUI; use render_mode='rgb_array'")

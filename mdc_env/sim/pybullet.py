@@ -114,6 +114,8 @@ class PyBulletSim:
         computed_torque: while no link touches an obstacle, drive the joints of arms of 4 or more
             modules by inverse-dynamics torques instead of velocity motors: the same motion, at a
             cost linear in the number of joints (see :meth:`_computed_torque_substeps`).
+        visual_shapes: give links and obstacles visual shapes, which only rendering needs (they
+            are about half of a reset's cost; physics is the same without them).
     """
 
     def __init__(
@@ -124,6 +126,7 @@ class PyBulletSim:
         gravity: Sequence[float] = (0.0, 0.0, -9.81),
         gui: bool = False,
         computed_torque: bool = True,
+        visual_shapes: bool = True,
     ) -> None:
         substeps = control_dt / physics_dt
         if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
@@ -138,6 +141,7 @@ class PyBulletSim:
         self.gravity = tuple(float(g) for g in gravity)
         self.gui = bool(gui)
         self.computed_torque = bool(computed_torque)
+        self.visual_shapes = bool(visual_shapes) or self.gui
         self._client: BulletClient | None = None
         self._arm_id = -1
         self._obstacle_ids: list[int] = []
@@ -220,10 +224,10 @@ class PyBulletSim:
                 globalCFM=0.0,
             )
         self._regularized = False
-        self._arm_id = self._create_arm(p, arm)
+        self._arm_id = self._create_arm(p, arm, self.visual_shapes)
         for i in range(arm.num_modules):
             p.setCollisionFilterGroupMask(self._arm_id, 2 * i, collisionFilterGroup=0, collisionFilterMask=0)
-        self._obstacle_ids = [self._create_obstacle(p, ob) for ob in obstacles]
+        self._obstacle_ids = [self._create_obstacle(p, ob, self.visual_shapes) for ob in obstacles]
         n = arm.num_modules
         self._num_modules = n
         # Joint order (θx, θy) per module: PyBullet joint 2i is about y, 2i + 1 about x.
@@ -252,7 +256,7 @@ class PyBulletSim:
         self._torque_mode = False
 
     @staticmethod
-    def _create_arm(p: BulletClient, arm: ArmSpec) -> int:
+    def _create_arm(p: BulletClient, arm: ArmSpec, visual_shapes: bool = True) -> int:
         masses, collisions, visuals, positions, inertial_positions = [], [], [], [], []
         parents, joint_types, axes = [], [], []
         previous_length = 0.0
@@ -284,6 +288,8 @@ class PyBulletSim:
                     visualFramePosition=half,
                     rgbaColor=_ARM_COLOR,
                 )
+                if visual_shapes
+                else -1
             )
             positions.append((0.0, 0.0, 0.0))
             inertial_positions.append(half)
@@ -312,17 +318,25 @@ class PyBulletSim:
         )
 
     @staticmethod
-    def _create_obstacle(p: BulletClient, obstacle: Obstacle) -> int:
+    def _create_obstacle(p: BulletClient, obstacle: Obstacle, visual_shapes: bool = True) -> int:
         if isinstance(obstacle, Sphere):
             shape = p.createCollisionShape(pybullet.GEOM_SPHERE, radius=obstacle.radius)
-            visual = p.createVisualShape(pybullet.GEOM_SPHERE, radius=obstacle.radius, rgbaColor=_OBSTACLE_COLOR)
+            visual = (
+                p.createVisualShape(pybullet.GEOM_SPHERE, radius=obstacle.radius, rgbaColor=_OBSTACLE_COLOR)
+                if visual_shapes
+                else -1
+            )
             return p.createMultiBody(0.0, shape, visual, basePosition=obstacle.center)
         if isinstance(obstacle, Bar):
             a, b = np.asarray(obstacle.start), np.asarray(obstacle.end)
             length = float(np.linalg.norm(b - a))
             shape = p.createCollisionShape(pybullet.GEOM_CAPSULE, radius=obstacle.radius, height=length)
-            visual = p.createVisualShape(
-                pybullet.GEOM_CAPSULE, radius=obstacle.radius, length=length, rgbaColor=_OBSTACLE_COLOR
+            visual = (
+                p.createVisualShape(
+                    pybullet.GEOM_CAPSULE, radius=obstacle.radius, length=length, rgbaColor=_OBSTACLE_COLOR
+                )
+                if visual_shapes
+                else -1
             )
             return p.createMultiBody(
                 0.0, shape, visual, basePosition=((a + b) / 2).tolist(), baseOrientation=_quat_z_to(b - a)
