@@ -195,3 +195,31 @@ def test_same_seed_in_two_processes_gives_bitwise_identical_500_step_trajectorie
     first, second, other = _trajectory_hashes([2024, 2024, 2025])
     assert first == second
     assert first != other
+
+
+@pytest.mark.parametrize("scenario", ["paper_two_bars", "random_obstacles", "paper_link_failure"])
+def test_an_episode_in_a_restored_world_is_bitwise_the_one_after_a_fresh_build(make_env, scenario):
+    # A reset into the world built last time restores PyBullet's snapshot of it instead of
+    # rebuilding; whatever ran before (contacts, torque or motor mode, the regularised solver),
+    # the episode must be the one a fresh env gives.
+    def episode(env, seed: int) -> tuple[np.ndarray, int]:
+        rng = np.random.default_rng(seed)
+        env.reset(seed=seed)
+        rows, contacts = [], 0
+        for _ in range(60):
+            # Mostly-positive rates sweep the arm into the obstacles.
+            obs, rewards, _, _, infos = env.step({a: rng.uniform(0.3, 1.0, 2) for a in env.possible_agents})
+            rows.append(np.append(np.stack(list(obs.values())).ravel(), rewards["module_0"]))
+            contacts += infos["module_0"]["collisions"]
+        return np.array(rows), contacts
+
+    kwargs = dict(scenario=scenario, max_cycles=10**6, terminate_on_success=False)
+    fresh, contacts = episode(make_env(**kwargs), 1)
+    env = make_env(**kwargs)
+    episode(env, 1)  # builds the world of seed 1 and dirties it
+    world = env._sim._built_state
+    again, _ = episode(env, 1)  # the same world: restored, not rebuilt
+    assert env._sim._built_state == world
+    np.testing.assert_array_equal(again, fresh)
+    if scenario != "paper_link_failure":
+        assert contacts > 0, "the episode must exercise contacts"

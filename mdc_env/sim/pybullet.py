@@ -161,6 +161,9 @@ class PyBulletSim:
         # Joint angles and velocities (lists, PyBullet's joint order) as of now, when already read.
         self._state: tuple[list[float], list[float]] | None = None
         self.limit_resolves = 0  # substeps solved again because a contact drove a joint past a limit
+        # The world last built (arm, obstacles) and PyBullet's in-memory snapshot of it as built.
+        self._built: tuple[ArmSpec, tuple[Obstacle, ...]] | None = None
+        self._built_state = -1
 
     # -- lifecycle ------------------------------------------------------------------
     def __getstate__(self) -> dict:
@@ -175,6 +178,8 @@ class PyBulletSim:
             _torques=[],
             _state=None,
             _torque_mode=False,
+            _built=None,
+            _built_state=-1,
         )
         return state
 
@@ -197,6 +202,7 @@ class PyBulletSim:
 
     def close(self) -> None:
         self._cid = -1
+        self._built, self._built_state = None, -1
         # getattr: __del__ also runs on instances whose __init__ raised before the client existed.
         client, self._client = getattr(self, "_client", None), None
         if client is not None:
@@ -210,7 +216,20 @@ class PyBulletSim:
 
     # -- world ------------------------------------------------------------------------
     def build(self, arm: ArmSpec, obstacles: Sequence[Obstacle]) -> None:
+        """Build the world of ``arm`` among ``obstacles`` from scratch, as if nothing ran before.
+
+        When it is the world built last time, PyBullet's snapshot of it as built is restored
+        instead (a reset's cost falls from 5–9 ms to about 0.1 ms); the episode that follows is
+        bitwise the same as after a fresh build (``tests/test_reliability_physics.py``).
+        """
+        world = (arm, tuple(obstacles))
+        if world == self._built and self._client is not None:
+            self._restore_built()
+            return
         p = self._connect()
+        if self._built_state >= 0:
+            p.removeState(self._built_state)
+        self._built, self._built_state = None, -1
         p.resetSimulation()
         p.setGravity(*self.gravity)
         p.setTimeStep(self.physics_dt)
@@ -254,6 +273,26 @@ class PyBulletSim:
             self._arm_id, self._joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 2 * n, forces=self._torques
         )
         self._torque_mode = False
+        self._built, self._built_state = world, p.saveState()
+
+    def _restore_built(self) -> None:
+        """Back to the world as :meth:`build` left it: bodies' state, motors, solver settings."""
+        cid = self._cid
+        pybullet.restoreState(self._built_state, physicsClientId=cid)
+        self._regularized = True
+        self._regularize(False)
+        n = self._num_modules
+        pybullet.setJointMotorControlArray(
+            self._arm_id,
+            self._joints,
+            pybullet.VELOCITY_CONTROL,
+            targetVelocities=[0.0] * 2 * n,
+            forces=self._torques,
+            physicsClientId=cid,
+        )
+        self._torque_mode = False
+        self._touching = set()
+        self._state = None
 
     @staticmethod
     def _create_arm(p: BulletClient, arm: ArmSpec, visual_shapes: bool = True) -> int:
