@@ -24,6 +24,7 @@ name                              what it is
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from collections.abc import Callable, Iterable, Sequence
@@ -166,16 +167,28 @@ def _straight_along_minus_x(arm: ArmSpec) -> np.ndarray:
 def _uniform_bend_pose(arm: ArmSpec, target: np.ndarray) -> np.ndarray:
     """A planar (x–z) pose with ``θy_0 = α`` and every other ``θy_i = β`` whose end effector is at ``target``.
 
-    Solved by Newton's method from a straight pose towards the target.
+    Solved by Newton's method from a straight pose towards the target, once per arm and target
+    (the solve is most of a reset's cost otherwise).
     """
-    target = np.asarray(target, dtype=float)
+    alpha, beta = _uniform_bend_angles(arm, tuple(float(x) for x in np.asarray(target, dtype=float)))
+    return _bend(arm.num_modules, np.array([alpha, beta]))
+
+
+def _bend(n: int, params: np.ndarray) -> np.ndarray:
+    angles = np.zeros((n, 2))
+    angles[0, 1] = params[0]
+    angles[1:, 1] = params[1]
+    return angles
+
+
+@functools.lru_cache(maxsize=64)
+def _uniform_bend_angles(arm: ArmSpec, target_xyz: tuple[float, float, float]) -> tuple[float, float]:
+    """``(α, β)`` (rad) of :func:`_uniform_bend_pose`."""
+    target = np.array(target_xyz)
     n = arm.num_modules
 
     def pose(params: np.ndarray) -> np.ndarray:
-        angles = np.zeros((n, 2))
-        angles[0, 1] = params[0]
-        angles[1:, 1] = params[1]
-        return angles
+        return _bend(n, params)
 
     def residual(params: np.ndarray) -> np.ndarray:
         ee = forward_kinematics(pose(params), arm.lengths, arm.base_rotation, np.array(arm.base_position))[2]
@@ -194,7 +207,7 @@ def _uniform_bend_pose(arm: ArmSpec, target: np.ndarray) -> np.ndarray:
         params = params - np.linalg.lstsq(jac, r, rcond=None)[0]
     if np.linalg.norm(residual(params)) > 1e-9:
         raise ValueError(f"no uniformly bent pose of this arm puts the end effector at {target.tolist()} m")
-    return pose(params)
+    return float(params[0]), float(params[1])
 
 
 def _random_pose(rng: np.random.Generator, arm: ArmSpec, spread: float = math.pi / 3) -> np.ndarray:
