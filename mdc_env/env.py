@@ -403,15 +403,11 @@ class ModularArmEnv(ParallelEnv):
                 f"start pose rejected: module {i}'s link penetrates obstacle {j} by {-gap[i, j] * 1000:.1f} mm"
             )
 
-    def _health_at(self, time_s: float) -> np.ndarray:
-        """``(N,)`` health at ``time_s`` (s): a module is failed from its failure time on."""
-        return core.healthy_at(self._fail_times, time_s)[0]
-
     def _update_health(self, time_s: float) -> None:
         """Set the health at ``time_s`` (s), and what follows from it; work only when a module fails."""
         if time_s < self._next_failure_s:
             return
-        healthy = self._health_at(time_s)
+        healthy = core.healthy_at(self._fail_times, time_s)[0]  # failed from its failure time on
         self._healthy = healthy
         self._locked = ~healthy
         self._health_list = healthy.tolist()

@@ -187,11 +187,8 @@ def _uniform_bend_angles(arm: ArmSpec, target_xyz: tuple[float, float, float]) -
     target = np.array(target_xyz)
     n = arm.num_modules
 
-    def pose(params: np.ndarray) -> np.ndarray:
-        return _bend(n, params)
-
     def residual(params: np.ndarray) -> np.ndarray:
-        ee = forward_kinematics(pose(params), arm.lengths, arm.base_rotation, np.array(arm.base_position))[2]
+        ee = forward_kinematics(_bend(n, params), arm.lengths, arm.base_rotation, np.array(arm.base_position))[2]
         return (ee - target)[[0, 2]]
 
     params = np.array([math.atan2(target[0], target[2]), 0.01])

@@ -19,8 +19,9 @@ its axis and every obstacle a capsule (:mod:`mdc_env.obstacles`).
   away from an obstacle is never blocked, because it does not penetrate. What differs
   is what happens while a joint keeps pushing: PyBullet's motors are torque-limited
   (``max_torque``), so a pushing joint back-drives the others (within their speed and
-  range limits) and the arm wraps round or slides along the obstacle; the kinematic arm stays stopped (every joint of the arm
-  is scaled by the same ``α``) until the command turns away.
+  range limits) and the arm wraps round or slides along the obstacle; the kinematic arm
+  stays stopped (every joint of the arm is scaled by the same ``α``) until the command
+  turns away.
 * **Contact reports.** A module touches an obstacle while its link surface is within
   :data:`CONTACT_MARGIN` of the obstacle surface. PyBullet (this project's settings)
   reports a contact at a 1.0 mm gap and none at 1.5 mm, so the margin is 1 mm.

@@ -158,7 +158,7 @@ class PyBulletSim:
         self._torque_mode = False  # joints driven by computed torques (free space) instead of velocity motors
         self._reach_per_step = 0.0  # bound (m) on how far any point of the arm moves in one control step
         self._regularized = False  # whether the solver runs with _GLOBAL_CFM (near obstacles)
-        # Joint angles and velocities (lists, PyBullet's joint order) as of now, when already read.
+        # Joint angles and velocities (lists, our (θx, θy) joint order) as of now, when already read.
         self._state: tuple[list[float], list[float]] | None = None
         self.limit_resolves = 0  # substeps solved again because a contact drove a joint past a limit
         # The world last built (arm, obstacles) and PyBullet's in-memory snapshot of it as built.
@@ -268,29 +268,21 @@ class PyBulletSim:
         # computed-torque mode's inverse dynamics must match the forward dynamics exactly.
         for link in range(2 * n):
             p.changeDynamics(self._arm_id, link, linearDamping=0.0, angularDamping=0.0)
-        # Disable the default velocity motors so only our commands act.
-        p.setJointMotorControlArray(
-            self._arm_id, self._joints, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * 2 * n, forces=self._torques
-        )
-        self._torque_mode = False
+        self._hold_still()
         self._built, self._built_state = world, p.saveState()
+
+    def _hold_still(self) -> None:
+        """Velocity motors at rest with the modules' torques (PyBullet's default motors replaced by ours)."""
+        self._motors([0.0] * len(self._joints), self._torques)
+        self._torque_mode = False
 
     def _restore_built(self) -> None:
         """Back to the world as :meth:`build` left it: bodies' state, motors, solver settings."""
         cid = self._cid
         pybullet.restoreState(self._built_state, physicsClientId=cid)
-        self._regularized = True
-        self._regularize(False)
-        n = self._num_modules
-        pybullet.setJointMotorControlArray(
-            self._arm_id,
-            self._joints,
-            pybullet.VELOCITY_CONTROL,
-            targetVelocities=[0.0] * 2 * n,
-            forces=self._torques,
-            physicsClientId=cid,
-        )
-        self._torque_mode = False
+        pybullet.setPhysicsEngineParameter(globalCFM=0.0, physicsClientId=cid)
+        self._regularized = False
+        self._hold_still()
         self._touching = set()
         self._state = None
 
