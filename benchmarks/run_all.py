@@ -18,6 +18,7 @@ BENCHMARKS = (
     "training_throughput",
     "kinematic_vs_pybullet",
     "physics_settings",
+    "reset_cost",
 )
 _CHATTER = ("argv[", "PyBullet: Constraint Solver", "switched solver", "pybullet build time", "Warning: ")
 

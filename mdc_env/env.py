@@ -234,7 +234,7 @@ class ModularArmEnv(ParallelEnv):
             physics_dt=float(physics_dt),
             solver_iterations=int(solver_iterations),
             gui=render_mode == "human",
-            visual_shapes=render_mode is not None,  # only pictures need them: a reset costs half without
+            visual_shapes=render_mode is not None,  # only pictures need them; they add ~30 % to a world build
         )
         # A backend that keeps the geometry at its current angles (the kinematic one) offers it as
         # ``pose``; asked once here (a missing attribute costs an exception on every step).

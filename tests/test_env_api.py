@@ -163,7 +163,7 @@ def test_rgb_array_render_of_the_parallel_env(make_env):
 
 
 def test_only_envs_that_render_build_visual_shapes(make_env):
-    # Visual shapes are about half of a reset's cost; an env that never renders skips them, and
+    # Visual shapes add about a third to a world build; an env that never renders skips them, and
     # PyBullet then shows only the plain white shapes it derives from the collision shapes.
     import pybullet
 

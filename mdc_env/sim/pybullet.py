@@ -115,7 +115,7 @@ class PyBulletSim:
             modules by inverse-dynamics torques instead of velocity motors: the same motion, at a
             cost linear in the number of joints (see :meth:`_computed_torque_substeps`).
         visual_shapes: give links and obstacles visual shapes, which only rendering needs (they
-            are about half of a reset's cost; physics is the same without them).
+            add about a third to a world build's cost; physics is the same without them).
     """
 
     def __init__(
