@@ -7,6 +7,9 @@ default settings; the kinematic one is :class:`mdc_env.vector.BatchedArmEnv` wit
 ``B`` arms in one process, autoreset included. ``kinematic ×1`` is
 ``ModularArmEnv(backend="kinematic")``, one arm, for reference.
 
+It also prints how far apart the two backends' MDC end-effector paths are on the four paper
+scenarios (the cross-validation ``tests/test_kinematic.py`` asserts).
+
 Run: ``python -m benchmarks.kinematic_vs_pybullet`` (≈ 30 s).
 """
 
@@ -58,6 +61,32 @@ def batch_case(scenario: str, batch: int, steps: int):
     return run
 
 
+def mdc_path(scenario: str, backend: str) -> np.ndarray:
+    """End-effector path (m) of MDC on ``scenario`` (reset seed 0), one row per step."""
+    from baselines.mdc import MDCController
+
+    env = mdc_env.parallel_env(scenario=scenario, backend=backend)
+    controller = MDCController()
+    observations, infos = env.reset(seed=0)
+    path = [infos["module_0"]["end_effector"]]
+    while env.agents:
+        observations, _, _, _, infos = env.step(controller.act(observations))
+        path.append(infos["module_0"]["end_effector"])
+    env.close()
+    return np.array(path)
+
+
+def print_path_agreement() -> None:
+    """How far apart the two backends' MDC end-effector paths are on the four paper scenarios."""
+    print("\nMDC end-effector paths, PyBullet vs kinematic (tests/test_kinematic.py asserts 1e-6 m)")
+    print("| scenario | steps (PyBullet, kinematic) | largest distance (m) |")
+    print("|---|---|---|")
+    for scenario in ("paper_reach", "paper_long_third_link", "paper_link_failure", "paper_two_bars"):
+        a, b = mdc_path(scenario, "pybullet"), mdc_path(scenario, "kinematic")
+        gap = np.linalg.norm(a - b, axis=1).max() if a.shape == b.shape else float("nan")
+        print(f"| {scenario} | {len(a) - 1}, {len(b) - 1} | {gap:.1e} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=256)
@@ -81,6 +110,7 @@ def main() -> None:
             f"| {scenario} | {rate['pybullet']:,.0f} | {rate['kinematic']:,.0f} | {rate['batch']:,.0f} "
             f"| {rate['batch'] / rate['pybullet']:.0f}× |"
         )
+    print_path_agreement()
 
 
 if __name__ == "__main__":

@@ -16,8 +16,8 @@ from mdc_env.obstacles import Bar, Sphere, link_obstacle_geometry, obstacle_arra
 from mdc_env.sim.kinematic import CONTACT_MARGIN, KinematicBatch
 
 PAPER_SCENARIOS = ("paper_reach", "paper_long_third_link", "paper_link_failure", "paper_two_bars")
-#: Documented agreement of the end-effector paths of the two backends under MDC (m); measured 2e-15
-#: (8e-12 on paper_two_bars, where the PyBullet solver runs regularised near the bars).
+#: Documented agreement of the end-effector paths of the two backends under MDC (m); measured at most
+#: 2.4e-15 (``python -m benchmarks.kinematic_vs_pybullet``).
 PATH_TOLERANCE = 1e-6
 
 
