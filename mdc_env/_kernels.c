@@ -583,6 +583,39 @@ static PyObject *k_gather_actions(PyObject *self, PyObject *const *args, Py_ssiz
     return PyBool_FromLong(ok);
 }
 
+/* ---- all_within -----------------------------------------------------------------------------
+ * all_within(values, bounds) -> bool, both sequences of floats of one length
+ * Whether |values[i]| <= bounds[i] for every i (False for a NaN): the physics backend's per-substep
+ * torque check, where the Python expression costs as much as a fifth of a physics substep. */
+static PyObject *k_all_within(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 2, "all_within")) return NULL;
+    PyObject *values = PySequence_Fast(args[0], "values must be a sequence of floats");
+    if (!values) return NULL;
+    PyObject *bounds = PySequence_Fast(args[1], "bounds must be a sequence of floats");
+    if (!bounds) {
+        Py_DECREF(values);
+        return NULL;
+    }
+    PyObject *result = NULL;
+    const Py_ssize_t n = PySequence_Fast_GET_SIZE(values);
+    if (PySequence_Fast_GET_SIZE(bounds) != n) {
+        PyErr_SetString(PyExc_ValueError, "values and bounds must have the same length");
+        goto done;
+    }
+    PyObject **v = PySequence_Fast_ITEMS(values), **b = PySequence_Fast_ITEMS(bounds);
+    int ok = 1;
+    for (Py_ssize_t i = 0; i < n && ok; i++) {
+        const double x = PyFloat_AsDouble(v[i]), limit = PyFloat_AsDouble(b[i]);
+        if ((x == -1.0 || limit == -1.0) && PyErr_Occurred()) goto done;
+        ok = fabs(x) <= limit; /* false for NaN */
+    }
+    result = PyBool_FromLong(ok);
+done:
+    Py_DECREF(values);
+    Py_DECREF(bounds);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"geometry", (PyCFunction)(void (*)(void))k_geometry, METH_FASTCALL, "Frames and link/obstacle geometry."},
     {"sense", (PyCFunction)(void (*)(void))k_sense, METH_FASTCALL, "Proximity sensing, distance, clearance."},
@@ -591,6 +624,7 @@ static PyMethodDef methods[] = {
     {"limit_velocity", (PyCFunction)(void (*)(void))k_limit_velocity, METH_FASTCALL, "Actuator limits."},
     {"reward", (PyCFunction)(void (*)(void))k_reward, METH_FASTCALL, "Team reward terms."},
     {"gather_actions", (PyCFunction)(void (*)(void))k_gather_actions, METH_FASTCALL, "Action dict to array."},
+    {"all_within", (PyCFunction)(void (*)(void))k_all_within, METH_FASTCALL, "|values| <= bounds elementwise."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -16,7 +16,6 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from mdc_env import core, kernels
-from mdc_env.actuators import limit_velocity
 from mdc_env.arm import ArmSpec, ModuleSpec
 from mdc_env.core import DEFAULT_REWARD_WEIGHTS, OBS, OBS_DIM, OBSERVATION_FIELDS, ArmConstants, BatchObstacles
 from mdc_env.kinematics import forward_kinematics
@@ -31,6 +30,7 @@ from mdc_env.scenarios import (
     validate_joint_angles,
 )
 from mdc_env.sim import make_backend
+from mdc_env.workspace import Workspace
 
 __all__ = ["ModularArmEnv", "EnvStateError", "OBSERVATION_FIELDS", "OBS", "DEFAULT_REWARD_WEIGHTS", "parallel_env"]
 
@@ -362,6 +362,9 @@ class ModularArmEnv(ParallelEnv):
         self._obstacles = BatchObstacles.from_lists([episode.obstacles])
         self._goal = episode.goal[None]  # (1, 3): the batch of one the core functions take
         self._fail_times = core.failure_times(episode.failures, self._arm.num_modules)[None]
+        self._workspace = Workspace(
+            self._constants, self._obstacles, self._goal, self.reward_weights, self.success_tolerance, self.control_dt
+        )
         self._sim.set_joint_state(episode.joint_angles, np.zeros_like(episode.joint_angles))
         self._cycle = 0
         self._next_failure_s = -np.inf
@@ -423,25 +426,15 @@ class ModularArmEnv(ParallelEnv):
         readings = self._readings
         assert readings is not None
         # self._healthy is already the health at self.time: reset and every step's end set it.
-        velocities = limit_velocity(
-            command * self._constants.max_velocity,
-            readings.angles[0],
-            readings.velocities[0],
-            self._constants.joint_limit,
-            self._constants.max_velocity,
-            self._constants.max_acceleration,
-            self.control_dt,
-            self._healthy,
-        )
+        workspace = self._workspace
+        velocities = workspace.limit_velocity(command, readings, self._healthy)
         self._sim.step(velocities, self._locked, float(readings.clearance[0]))
         self._cycle += 1
-        previous_distance = readings.distance
+        previous = readings
         self._readings = readings = self._read()
         self._update_health(self.time)
 
-        batch_terms, batch_reward, batch_success = core.reward_matrix(
-            previous_distance, readings, command[None], self.reward_weights, self.success_tolerance
-        )
+        batch_terms, batch_reward, batch_success = workspace.reward(previous, readings, command)
         terms = dict(zip(core.REWARD_TERMS, batch_terms[0].tolist(), strict=True))
         reward = float(batch_reward[0])
         success = bool(batch_success[0])
@@ -501,14 +494,12 @@ class ModularArmEnv(ParallelEnv):
         angles, velocities = self._sim.joint_state()
         contacts = self._sim.contacts()
         pose = self._sim.pose if self._sim_has_pose else None
-        return core.read(
-            angles[None], velocities[None], contacts[None], self._goal, self._constants, self._obstacles, pose
-        )
+        return self._workspace.read(angles[None], velocities[None], contacts[None], pose)
 
     def _observation_matrix(self) -> np.ndarray:
         r = self._readings
         assert r is not None
-        return core.observation_matrix(r, self._goal, self._healthy[None], self._constants)[0]
+        return self._workspace.observations(r, self._healthy[None])[0]
 
     def _observations(self) -> dict[str, np.ndarray]:
         return dict(zip(self.possible_agents, self._observation_matrix(), strict=True))  # rows: views
@@ -522,21 +513,26 @@ class ModularArmEnv(ParallelEnv):
             "goal": self._goal[0].copy(),
             "distance": distance,
             "is_success": distance <= self.success_tolerance,
-            "collisions": int(r.contacts.sum()),
+            "collisions": sum(r.contacts[0].tolist()),  # a Python sum of 6 ints: cheaper than numpy's
             "min_clearance": float(r.clearance[0]),
             "time": self.time,
             "saturated_joints": int(r.saturated_joints[0]),
             "failed_modules": self._failed_count,
             "reward_terms": terms,
+            "proximity": False,
+            "healthy": True,
         }
         infos = {}
-        # dict.copy() of the shared entries then two stores: twice as fast as {**shared, ...}.
+        # A copy of the shared entries per agent, changed where the agent's own differ: about
+        # three times as fast as building each dict (these are the common values).
         for agent, sensed, healthy in zip(
             self.possible_agents, r.proximity[0].tolist(), self._health_list, strict=True
         ):
             info = infos[agent] = shared.copy()
-            info["proximity"] = sensed
-            info["healthy"] = healthy
+            if sensed:
+                info["proximity"] = True
+            if not healthy:
+                info["healthy"] = False
         return infos
 
     def state(self) -> np.ndarray:

@@ -199,3 +199,21 @@ def test_the_env_parses_well_formed_actions_on_the_fast_path_and_the_rest_as_bef
         env._parse_actions({**well_formed, agents[1]: np.zeros(3)})
     with pytest.raises((KeyError, ValueError)):
         env._parse_actions({**well_formed, "module_99": np.zeros(2)})
+
+
+def test_compiled_torque_check_equals_the_python_reference():
+    from mdc_env.sim.pybullet import _all_within
+
+    rng = np.random.default_rng(5)
+    bounds = rng.uniform(0.5, 2.0, 12).tolist()
+    cases = [rng.uniform(-2.5, 2.5, 12).tolist() for _ in range(200)]
+    cases += [[0.1] * 11 + [math.nan], [0.1] * 11 + [-math.inf], list(bounds), [-b for b in bounds]]
+    results = [compiled.all_within(values, bounds) for values in cases]
+    assert results == [_all_within(values, bounds) for values in cases]
+    assert True in results and False in results
+    assert results[-4:] == [False, False, True, True], "NaN and inf fail; a bound itself passes"
+    assert compiled.all_within((0.5,), (1.0,)) is True  # tuples, as PyBullet returns them
+    with pytest.raises(ValueError):
+        compiled.all_within([0.1, 0.2], [1.0])
+    with pytest.raises(TypeError):
+        compiled.all_within(["0.1"], [1.0])

@@ -45,6 +45,7 @@ import numpy as np
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
+from mdc_env import kernels
 from mdc_env.arm import ArmSpec
 from mdc_env.obstacles import Bar, Obstacle, Sphere
 
@@ -88,6 +89,12 @@ def _quiet_stdout() -> Iterator[None]:
         _LIBC.fflush(None)  # C's stdout buffer, so nothing leaks out after fd 1 is restored
         os.dup2(saved, fd)
         os.close(saved)
+
+
+def _all_within(values: Sequence[float], bounds: Sequence[float]) -> bool:
+    """Whether ``|values[i]| <= bounds[i]`` for every ``i`` (False for a NaN); the compiled
+    ``all_within`` is this at a third of the cost."""
+    return all(map(operator.le, map(abs, values), bounds))
 
 
 def _quat_z_to(direction: np.ndarray) -> tuple[float, float, float, float]:
@@ -496,10 +503,11 @@ class PyBulletSim:
             q, v = list(reorder(state[0])), list(reorder(state[1]))
         obstacles = bool(self._obstacle_ids)
         self._touching = set()
+        within = _all_within if kernels.compiled is None else kernels.compiled.all_within
         for done in range(self.substeps):
             accelerations = [(t - x) * rate for t, x in zip(target, v, strict=True)]
             torques = pybullet.calculateInverseDynamics(arm, q, v, accelerations, physicsClientId=cid)
-            if not all(map(operator.le, map(abs, torques), limit)):  # C-level loops: this runs every substep
+            if not within(torques, limit):  # |torque| <= limit, every joint (this runs every substep)
                 # A motor would saturate: clipping its torque alone would leave the others' torques,
                 # planned with it, to fling the light gimbal links.
                 return done, (list(reorder(q)), list(reorder(v))), False
