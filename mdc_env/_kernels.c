@@ -15,16 +15,29 @@
 #include <math.h>
 #include <string.h>
 
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
+
 #ifndef M_PI
 #define M_PI 3.14159265358979323846
 #endif
 
 #define MAX_BUFFERS 32
 
+/* The arrays of one call. numpy arrays are read through numpy's C API (a pointer and a few flag
+ * checks); anything else through the buffer protocol, whose views are released at the end. numpy
+ * answers a buffer request by formatting the dtype string anew every time, which made buffer
+ * acquisition cost more than a step's arithmetic on one arm. */
 typedef struct {
     Py_buffer views[MAX_BUFFERS];
     int count;
+    Py_ssize_t last_items; /* elements of the array taken last */
 } Buffers;
+
+/* A call's Buffers, views left uninitialised (zeroing all 32 would write 2.5 kB per call). */
+#define NEW_BUFFERS(name) \
+    Buffers name;         \
+    name.count = 0
 
 static void release(Buffers *b) {
     for (int i = 0; i < b->count; i++) PyBuffer_Release(&b->views[i]);
@@ -40,8 +53,46 @@ static int kind_matches(const Py_buffer *v, char kind) {
     return f[0] == kind && f[1] == '\0' && v->itemsize == (kind == 'd' ? 8 : 4);
 }
 
-/* Acquire args[i] as a contiguous buffer of `kind` with `items` elements (items < 0: any count). */
+/* The same for a numpy array (native byte order only, as the buffer formats above). */
+static int array_kind_matches(PyArrayObject *a, char kind) {
+    if (!PyArray_ISNOTSWAPPED(a)) return 0;
+    const int t = PyArray_TYPE(a);
+    switch (kind) {
+        case 'd': return t == NPY_DOUBLE;
+        case 'f': return t == NPY_FLOAT;
+        case '?': return t == NPY_BOOL || t == NPY_UBYTE || t == NPY_BYTE;
+        case 'q': return PyArray_ITEMSIZE(a) == 8 && (t == NPY_LONG || t == NPY_LONGLONG);
+        default: return 0;
+    }
+}
+
+static const char *kind_name(char kind) {
+    return kind == 'd' ? "float64" : kind == 'f' ? "float32" : kind == 'q' ? "int64" : "bool";
+}
+
+static void *check_items(Py_ssize_t count, Py_ssize_t items, const char *name, void *data) {
+    if (items >= 0 && count != items) {
+        PyErr_Format(PyExc_ValueError, "%s has %zd elements, expected %zd", name, count, items);
+        return NULL;
+    }
+    return data;
+}
+
+/* Take `obj` as a contiguous array of `kind` with `items` elements (items < 0: any count). */
 static void *take(Buffers *b, PyObject *obj, char kind, int writable, Py_ssize_t items, const char *name) {
+    if (PyArray_Check(obj)) {
+        PyArrayObject *a = (PyArrayObject *)obj;
+        if (!PyArray_IS_C_CONTIGUOUS(a) || (writable && !PyArray_ISWRITEABLE(a))) {
+            PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous%s array", name, writable ? " writable" : "");
+            return NULL;
+        }
+        if (!array_kind_matches(a, kind)) {
+            PyErr_Format(PyExc_TypeError, "%s must hold %s", name, kind_name(kind));
+            return NULL;
+        }
+        b->last_items = PyArray_SIZE(a);
+        return check_items(b->last_items, items, name, PyArray_DATA(a));
+    }
     if (b->count >= MAX_BUFFERS) {
         PyErr_SetString(PyExc_RuntimeError, "too many buffers");
         return NULL;
@@ -54,18 +105,14 @@ static void *take(Buffers *b, PyObject *obj, char kind, int writable, Py_ssize_t
     }
     b->count++;
     if (!kind_matches(v, kind)) {
-        PyErr_Format(PyExc_TypeError, "%s must hold %s", name,
-                     kind == 'd' ? "float64" : kind == 'f' ? "float32" : kind == 'q' ? "int64" : "bool");
+        PyErr_Format(PyExc_TypeError, "%s must hold %s", name, kind_name(kind));
         return NULL;
     }
-    if (items >= 0 && v->len / v->itemsize != items) {
-        PyErr_Format(PyExc_ValueError, "%s has %zd elements, expected %zd", name, v->len / v->itemsize, items);
-        return NULL;
-    }
-    return v->buf;
+    b->last_items = v->len / v->itemsize;
+    return check_items(b->last_items, items, name, v->buf);
 }
 
-static Py_ssize_t items_of(Buffers *b) { return b->views[b->count - 1].len / b->views[b->count - 1].itemsize; }
+static Py_ssize_t items_of(Buffers *b) { return b->last_items; }
 
 static int check_nargs(Py_ssize_t nargs, Py_ssize_t expected, const char *name) {
     if (nargs != expected) {
@@ -182,7 +229,7 @@ static void geometry_arm(const Geometry *g, Py_ssize_t k) {
 
 static PyObject *k_geometry(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (!check_nargs(nargs, 14, "geometry")) return NULL;
-    Buffers bufs = {.count = 0};
+    NEW_BUFFERS(bufs);
     Geometry g = {0};
     const int ok = take_geometry(&bufs, args, args + 8, &g);
     if (ok)
@@ -273,7 +320,7 @@ static PyObject *k_sense(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     ArmSense a;
     a.tolerance = PyFloat_AsDouble(args[12]);
     if (a.tolerance == -1.0 && PyErr_Occurred()) return NULL;
-    Buffers bufs = {.count = 0};
+    NEW_BUFFERS(bufs);
     PyObject *result = NULL;
     if (!(a.len = take(&bufs, args[8], 'd', 0, -1, "lengths"))) goto done;
     a.n = items_of(&bufs);
@@ -326,7 +373,7 @@ static PyObject *k_read(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     ArmSense a;
     a.tolerance = PyFloat_AsDouble(args[12]);
     if (a.tolerance == -1.0 && PyErr_Occurred()) return NULL;
-    Buffers bufs = {.count = 0};
+    NEW_BUFFERS(bufs);
     Geometry g = {0};
     SenseOut o;
     const double *goal = NULL;
@@ -369,7 +416,7 @@ static double wrap_angle(double a) {
 
 static PyObject *k_observations(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (!check_nargs(nargs, 12, "observations")) return NULL;
-    Buffers bufs = {.count = 0};
+    NEW_BUFFERS(bufs);
     PyObject *result = NULL;
     const float *constants = take(&bufs, args[10], 'f', 0, -1, "constants");
     if (!constants) goto done;
@@ -424,9 +471,11 @@ done:
 
 /* ---- limit_velocity --------------------------------------------------------------------------
  * limit_velocity(target (B,N,2), q (B,N,2), qd (B,N,2), joint_limit (N,), max_velocity (N,),
- *                max_acceleration (N,), dt, healthy (B,N) bool or None, out (B,N,2))
+ *                max_acceleration (N,), dt, healthy (B,N) bool or None, out (B,N,2)[, scale (N,)])
  * mdc_env.actuators.limit_velocity for per-module limits: speed, acceleration, then the exact
- * discrete braking distance to either stop (the range limit wins); failed modules get 0. */
+ * discrete braking distance to either stop (the range limit wins); failed modules get 0.
+ * With `scale`, `target` is a normalised command and module i's target is target * scale[i]
+ * (the env's step: numpy's broadcast product alone would cost three times this kernel). */
 static double braking_speed(double room, double a_max, double dt) {
     const double h = a_max * dt;
     if (room < 0.0) room = 0.0;
@@ -435,8 +484,8 @@ static double braking_speed(double room, double a_max, double dt) {
 }
 
 static PyObject *k_limit_velocity(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (!check_nargs(nargs, 9, "limit_velocity")) return NULL;
-    Buffers bufs = {.count = 0};
+    if (nargs != 10 && !check_nargs(nargs, 9, "limit_velocity")) return NULL;
+    NEW_BUFFERS(bufs);
     PyObject *result = NULL;
     const double dt = PyFloat_AsDouble(args[6]);
     if (dt == -1.0 && PyErr_Occurred()) return NULL;
@@ -459,11 +508,13 @@ static PyObject *k_limit_velocity(PyObject *self, PyObject *const *args, Py_ssiz
     if (args[7] != Py_None && !(healthy = take(&bufs, args[7], '?', 0, nb * n, "healthy"))) goto done;
     double *out = take(&bufs, args[8], 'd', 1, nb * n * 2, "out");
     if (!out) goto done;
+    const double *scale = NULL;
+    if (nargs == 10 && !(scale = take(&bufs, args[9], 'd', 0, n, "scale"))) goto done;
     for (Py_ssize_t k = 0; k < nb * n; k++) {
         const Py_ssize_t i = k % n;
         for (int j = 0; j < 2; j++) {
             const Py_ssize_t x = 2 * k + j;
-            double v = target[x];
+            double v = scale ? target[x] * scale[i] : target[x];
             v = v < -vmax[i] ? -vmax[i] : (v > vmax[i] ? vmax[i] : v);
             const double dv = amax[i] * dt;
             v = v < qd[x] - dv ? qd[x] - dv : v;
@@ -493,7 +544,7 @@ static PyObject *k_reward(PyObject *self, PyObject *const *args, Py_ssize_t narg
         w[i] = PyFloat_AsDouble(args[4 + i]);
         if (w[i] == -1.0 && PyErr_Occurred()) return NULL;
     }
-    Buffers bufs = {.count = 0};
+    NEW_BUFFERS(bufs);
     PyObject *result = NULL;
     const double *distance = take(&bufs, args[1], 'd', 0, -1, "distance");
     if (!distance) goto done;
@@ -534,7 +585,7 @@ done:
 /* ---- gather_actions --------------------------------------------------------------------------
  * gather_actions(actions dict, agents list, out (N,2)) -> bool
  * The fast path of parsing a parallel env's action dict: True (and `out` filled, clipped to
- * [-1, 1]) when the dict holds exactly `agents`, each a float32/float64 array of shape (2,) with
+ * [-1, 1]) when the dict holds exactly `agents`, each a float32/float64 numpy array of shape (2,) with
  * finite values; False otherwise, and the caller's general parser gives the precise error. */
 static PyObject *k_gather_actions(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (!check_nargs(nargs, 3, "gather_actions")) return NULL;
@@ -542,7 +593,7 @@ static PyObject *k_gather_actions(PyObject *self, PyObject *const *args, Py_ssiz
     if (!PyDict_Check(actions) || !PyList_Check(agents)) Py_RETURN_FALSE;
     const Py_ssize_t n = PyList_GET_SIZE(agents);
     if (PyDict_GET_SIZE(actions) != n) Py_RETURN_FALSE;
-    Buffers bufs = {.count = 0};
+    NEW_BUFFERS(bufs);
     double *out = take(&bufs, args[2], 'd', 1, 2 * n, "out");
     if (!out) {
         release(&bufs);
@@ -559,21 +610,17 @@ static PyObject *k_gather_actions(PyObject *self, PyObject *const *args, Py_ssiz
             ok = 0;
             break;
         }
-        Py_buffer v;
-        if (!PyObject_CheckBuffer(value) || PyObject_GetBuffer(value, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
-            PyErr_Clear();
-            ok = 0;
-            break;
-        }
         double x[2] = {0.0, 0.0};
-        if (v.ndim == 1 && v.shape[0] == 2 && kind_matches(&v, 'd')) {
-            x[0] = ((const double *)v.buf)[0], x[1] = ((const double *)v.buf)[1];
-        } else if (v.ndim == 1 && v.shape[0] == 2 && kind_matches(&v, 'f')) {
-            x[0] = ((const float *)v.buf)[0], x[1] = ((const float *)v.buf)[1];
+        PyArrayObject *a = (PyArrayObject *)value;
+        if (!PyArray_Check(value) || PyArray_NDIM(a) != 1 || PyArray_DIM(a, 0) != 2 || !PyArray_ISNOTSWAPPED(a)) {
+            ok = 0;
+        } else if (PyArray_TYPE(a) == NPY_DOUBLE) {
+            x[0] = *(const double *)PyArray_GETPTR1(a, 0), x[1] = *(const double *)PyArray_GETPTR1(a, 1);
+        } else if (PyArray_TYPE(a) == NPY_FLOAT) {
+            x[0] = *(const float *)PyArray_GETPTR1(a, 0), x[1] = *(const float *)PyArray_GETPTR1(a, 1);
         } else {
             ok = 0;
         }
-        PyBuffer_Release(&v);
         for (int j = 0; j < 2 && ok; j++) {
             if (!isfinite(x[j])) ok = 0;
             out[2 * i + j] = x[j] < -1.0 ? -1.0 : (x[j] > 1.0 ? 1.0 : x[j]);
@@ -634,4 +681,7 @@ static struct PyModuleDef module = {
     NULL, NULL, NULL, NULL,
 };
 
-PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__kernels(void) {
+    import_array();
+    return PyModule_Create(&module);
+}

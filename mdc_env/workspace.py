@@ -108,15 +108,17 @@ class Workspace:
         """:func:`actuators.limit_velocity` of normalised ``command`` ``(B, N, 2)`` from ``readings``
         (rad/s; a new array)."""
         c = self.constants
-        target = command * c.max_velocity
         compiled = kernels.compiled
         if compiled is not None:
-            out = np.empty(target.shape)
-            try:
-                compiled.limit_velocity(target, readings.angles, readings.velocities, *self._limits, healthy, out)
+            out = np.empty(command.shape)
+            try:  # the kernel scales the command by max_velocity itself
+                compiled.limit_velocity(
+                    command, readings.angles, readings.velocities, *self._limits, healthy, out, c.max_velocity
+                )
                 return out
             except TypeError:  # readings not laid out as the kernel takes them: the general path
                 pass
+        target = command * c.max_velocity
         q, qd = readings.angles.reshape(target.shape), readings.velocities.reshape(target.shape)
         return limit_velocity(target, q, qd, *self._limits, healthy)
 
