@@ -12,8 +12,10 @@ substep and a joint read. So both do the same physics. The env in addition
 parses the action dict, applies the actuator limits, computes kinematics, proximity,
 observations, reward and infos.
 
-Run: ``python -m benchmarks.env_vs_bare`` (≈ 30 s). Prints µs per step of both, the
-ratio and the env's Python overhead, for several substep counts.
+Run: ``python -m benchmarks.env_vs_bare`` (≈ 15 s). Prints µs per step of both, the
+ratio and their difference, for several substep counts (the difference is not the env's own
+Python cost: the bare loop's link-state and closest-point queries, which the env replaces by
+its compiled kinematics, cost about as much). ``--instructions`` adds cachegrind's counts.
 """
 
 from __future__ import annotations
@@ -189,11 +191,11 @@ def profile(actions, steps: int = 300) -> None:
         ("physics (backend step: motor command + substeps)", "sim/pybullet.py", "step"),
         ("PyBullet joint state read", "sim/pybullet.py", "joint_state"),
         ("PyBullet contact read", "sim/pybullet.py", "contacts"),
-        ("readings: kinematics, capsule distances, proximity (core.read)", "mdc_env/core.py", "read"),
+        ("readings: kinematics, capsule distances, proximity", "mdc_env/workspace.py", "read"),
         ("observations", "mdc_env/env.py", "_observations"),
-        ("actuator limits", "mdc_env/actuators.py", "limit_velocity"),
+        ("actuator limits", "mdc_env/workspace.py", "limit_velocity"),
         ("infos", "mdc_env/env.py", "_infos"),
-        ("reward terms", "mdc_env/core.py", "reward_terms"),
+        ("reward terms", "mdc_env/workspace.py", "reward"),
         ("action parsing", "mdc_env/env.py", "_parse_actions"),
     ]
     print(f"\ncProfile of {done} env steps at the defaults: {calls / done:.0f} function calls per step")
@@ -203,45 +205,67 @@ def profile(actions, steps: int = 300) -> None:
         print(f"| {label} | {share(file_part, name) * 100:.0f} % |")
 
 
-def instructions_per_step(case: str, physics_dt: float, short: int = 40, long: int = 120) -> float:
-    """Machine instructions per control step of ``case`` (``env`` or ``bare``), counted by callgrind.
+#: cachegrind's events, summed as printed: instructions, instruction-cache (L1) misses, data-cache
+#: (L1) read and write misses, mispredicted conditional and indirect branches.
+_EVENTS = {
+    "instructions": ("Ir",),
+    "I1 misses": ("I1mr",),
+    "D1 misses": ("D1mr", "D1mw"),
+    "branch mispredictions": ("Bcm", "Bim"),
+}
 
-    Instruction counts do not depend on the machine's load, unlike times on a shared VM. The
-    case runs once with ``short`` and once with ``long`` steps per block, after the same setup
-    (which is built for ``long`` steps either way); the difference over ``long − short`` steps is
-    the per-step count, without the setup and the interpreter's start.
+
+def events_per_step(case: str, physics_dt: float, short: int = 40, long: int = 120) -> dict[str, float]:
+    """Machine events per control step of ``case`` (``env`` or ``bare``), counted by cachegrind.
+
+    Counts do not depend on the machine's load, unlike times on a shared VM; the cache and
+    branch figures come from cachegrind's simulation of this machine's caches and a generic
+    branch predictor (telling where wall time beyond the instructions may go, not measuring it).
+    The case runs once with ``short`` and once with ``long`` steps per block, after the same
+    setup (which is built for ``long`` steps either way); the difference over ``long − short``
+    steps is the per-step count, without the setup and the interpreter's start.
     """
-    counts = []
+    totals = []
     for block in (short, long):
         with tempfile.TemporaryDirectory() as folder:
-            out = Path(folder) / "callgrind.out"
+            out = Path(folder) / "cachegrind.out"
             command = [sys.executable, "-m", "benchmarks.env_vs_bare", "--run-case", case]
             command += ["--physics-dt", repr(physics_dt), "--steps", str(long), "--block", str(block)]
+            tool = ["valgrind", "--tool=cachegrind", "--cache-sim=yes", "--branch-sim=yes"]
             subprocess.run(
-                ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", *command],
+                [*tool, f"--cachegrind-out-file={out}", *command],
                 check=True,
                 capture_output=True,
                 env={**os.environ, "PYTHONHASHSEED": "0"},  # string hashing, hence dict probing, fixed
             )
-            summary = next(line for line in out.read_text().splitlines() if line.startswith(("summary:", "totals:")))
-            counts.append(int(summary.split()[1]))
-    return (counts[1] - counts[0]) / (long - short)
+            lines = out.read_text().splitlines()
+            names = next(line for line in lines if line.startswith("events:")).split()[1:]
+            values = next(line for line in lines if line.startswith("summary:")).split()[1:]
+            totals.append(dict(zip(names, map(int, values), strict=True)))
+    return {
+        label: sum(totals[1][e] - totals[0][e] for e in events) / (long - short) for label, events in _EVENTS.items()
+    }
 
 
 def _print_instructions() -> None:
     if shutil.which("valgrind") is None:
         print("\n(valgrind not found: instruction counts skipped)")
         return
-    print("\nMachine instructions per control step (callgrind; independent of the machine's load)")
-    print("| physics_dt (s) | substeps | bare PyBullet loop | our env | ratio |")
-    print("|---|---|---|---|---|")
+    print("\nMachine events per control step (cachegrind; independent of the machine's load;")
+    print("cache misses and mispredictions simulated)")
+    print("| physics_dt (s) | substeps | event | bare PyBullet loop | our env | ratio |")
+    print("|---|---|---|---|---|---|")
     for physics_dt in (1 / 240, 0.01):
-        bare, ours = (instructions_per_step(case, physics_dt) for case in ("bare", "env"))
-        print(f"| {physics_dt:.4g} | {round(0.1 / physics_dt)} | {bare:,.0f} | {ours:,.0f} | {ours / bare:.3f}× |")
+        bare, ours = (events_per_step(case, physics_dt) for case in ("bare", "env"))
+        for label in _EVENTS:
+            print(
+                f"| {physics_dt:.4g} | {round(0.1 / physics_dt)} | {label} | {bare[label]:,.0f} | {ours[label]:,.0f} "
+                f"| {ours[label] / bare[label]:.3f}× |"
+            )
 
 
 def _run_one_case(name: str, physics_dt: float, steps: int, block: int) -> None:
-    """Set up ``name`` for ``steps`` actions and run one block of ``block`` steps (under callgrind)."""
+    """Set up ``name`` for ``steps`` actions and run one block of ``block`` steps (under cachegrind)."""
     case = {"env": env_case, "bare": bare_case}[name](physics_dt, _actions(steps), block)
     case()
 
@@ -252,7 +276,9 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=15, help="interleaved timing rounds (median kept)")
     parser.add_argument("--profile", action="store_true", help="also print where an env step's time goes")
     parser.add_argument(
-        "--instructions", action="store_true", help="also count instructions per step with callgrind (≈ 3 min)"
+        "--instructions",
+        action="store_true",
+        help="also count instructions, cache misses and mispredictions per step with cachegrind (≈ 6 min)",
     )
     parser.add_argument("--run-case", choices=("env", "bare"), help=argparse.SUPPRESS)
     parser.add_argument("--physics-dt", type=float, default=0.01, help=argparse.SUPPRESS)
@@ -265,7 +291,7 @@ def main() -> None:
     actions = _actions(args.steps)
     print(f"{SCENARIO}, 6 modules, 2 obstacles, control_dt 0.1 s; µs per control step, median of {args.rounds}")
     print("interleaved rounds; the ratio is the median of the rounds' ratios, with their quartiles")
-    print("| physics_dt (s) | substeps | bare PyBullet loop | our env | ratio (quartiles) | env Python overhead |")
+    print("| physics_dt (s) | substeps | bare PyBullet loop | our env | ratio (quartiles) | env − bare |")
     print("|---|---|---|---|---|---|")
     # 1/240 s is the substep the goal was set with (PyBullet's default); 0.01 s is our default.
     for physics_dt in (1 / 240, 0.01, 0.05, 0.1):
