@@ -29,13 +29,11 @@ def module_rotation(angles: np.ndarray) -> np.ndarray:
     ay = angles[..., 1]
     ca, sa = np.cos(ax), np.sin(ax)
     cb, sb = np.cos(ay), np.sin(ay)
-    zero = np.zeros_like(ca)
-    rows = (
-        (cb, sb * sa, sb * ca),
-        (zero, ca, -sa),
-        (-sb, cb * sa, cb * ca),
-    )
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+    out = np.empty(ca.shape + (3, 3))  # filled entry by entry: a quarter of the cost of nested stacks
+    out[..., 0, 0], out[..., 0, 1], out[..., 0, 2] = cb, sb * sa, sb * ca
+    out[..., 1, 0], out[..., 1, 1], out[..., 1, 2] = 0.0, ca, -sa
+    out[..., 2, 0], out[..., 2, 1], out[..., 2, 2] = -sb, cb * sa, cb * ca
+    return out
 
 
 def forward_kinematics(
@@ -88,6 +86,11 @@ def to_world(rotations: np.ndarray, origins: np.ndarray, local_points: np.ndarra
     return np.einsum("...ij,...j->...i", rotations, local_points) + origins
 
 
+def _unit_clip(x: np.ndarray) -> np.ndarray:
+    """``np.clip(x, 0, 1)``, NaN kept, without ``np.clip``'s Python-level wrapper."""
+    return np.minimum(np.maximum(x, 0.0), 1.0)
+
+
 def closest_points_segments(
     p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -105,25 +108,24 @@ def closest_points_segments(
     f = np.einsum("...i,...i->...", d2, r)
     c = np.einsum("...i,...i->...", d1, r)
     b = np.einsum("...i,...i->...", d1, d2)
-    a, e, f, c, b = np.broadcast_arrays(a, e, f, c, b)
     safe_a = np.where(a > _EPS, a, 1.0)
     safe_e = np.where(e > _EPS, e, 1.0)
     denom = a * e - b * b
     safe_denom = np.where(denom > _EPS, denom, 1.0)
     # General case; parallel segments (denom ≈ 0) start from s = 0.
-    s = np.where(denom > _EPS, np.clip((b * f - c * e) / safe_denom, 0.0, 1.0), 0.0)
+    s = np.where(denom > _EPS, _unit_clip((b * f - c * e) / safe_denom), 0.0)
     t = (b * s + f) / safe_e
     # Clamp t and recompute s for the clamped t.
-    s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
+    s = np.where(t < 0.0, _unit_clip(-c / safe_a), np.where(t > 1.0, _unit_clip((b - c) / safe_a), s))
+    t = _unit_clip(t)
     # Degenerate first segment: s = 0, t from the point-segment projection.
     point1 = a <= _EPS
     s = np.where(point1, 0.0, s)
-    t = np.where(point1, np.clip(f / safe_e, 0.0, 1.0), t)
+    t = np.where(point1, _unit_clip(f / safe_e), t)
     # Degenerate second segment: t = 0, s from projecting p2 onto segment 1.
     point2 = e <= _EPS
     t = np.where(point2, 0.0, t)
-    s = np.where(point2 & ~point1, np.clip(-c / safe_a, 0.0, 1.0), s)
+    s = np.where(point2 & ~point1, _unit_clip(-c / safe_a), s)
     c1 = p1 + d1 * s[..., None]
     c2 = p2 + d2 * t[..., None]
     return c1, c2

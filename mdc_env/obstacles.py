@@ -50,7 +50,8 @@ class Bar:
         object.__setattr__(self, "start", _point("Bar", "start", self.start))
         object.__setattr__(self, "end", _point("Bar", "end", self.end))
         object.__setattr__(self, "radius", _radius("Bar", self.radius))
-        if np.allclose(self.start, self.end):
+        # np.allclose's test (rtol 1e-5, atol 1e-8) on three floats, without its array machinery.
+        if all(abs(a - b) <= 1e-8 + 1e-5 * abs(b) for a, b in zip(self.start, self.end, strict=True)):
             raise ValueError(f"Bar.start and Bar.end must differ, got {self.start} twice (use Sphere for a point)")
 
 

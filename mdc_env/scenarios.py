@@ -247,9 +247,15 @@ def _paper_two_bars_sampler(rng: np.random.Generator, arm: ArmSpec):
     return _uniform_bend_pose(arm, PAPER_TWO_BARS_START), PAPER_TWO_BARS_GOAL, PAPER_TWO_BARS
 
 
-def _random_reach_sampler(rng: np.random.Generator, arm: ArmSpec):
+def _random_reach(rng: np.random.Generator, arm: ArmSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A random start pose, its link axes (origins, tips) and a random goal away from its end effector."""
     angles = _random_pose(rng, arm)
-    goal = _random_goal(rng, arm, _arm_axes(arm, angles)[2])
+    origins, tips, start_ee = _arm_axes(arm, angles)
+    return angles, origins, tips, _random_goal(rng, arm, start_ee)
+
+
+def _random_reach_sampler(rng: np.random.Generator, arm: ArmSpec):
+    angles, _, _, goal = _random_reach(rng, arm)
     return angles, goal, ()
 
 
@@ -266,20 +272,27 @@ def random_obstacle(rng: np.random.Generator, arm: ArmSpec) -> Obstacle:
     return Sphere(center=centre, radius=rng.uniform(0.03, 0.08))
 
 
+def _clear_of_arm_and_goal(
+    arm: ArmSpec, origins: np.ndarray, tips: np.ndarray, goal: np.ndarray, obstacles: Sequence[Obstacle]
+) -> bool:
+    """Whether ``obstacles`` stay a sensor range off every link axis and 50 mm off the goal.
+
+    The goal is checked as one more (zero-length) segment, so one distance call covers both.
+    """
+    starts, ends = np.vstack([origins, goal]), np.vstack([tips, goal])
+    margin = np.append(arm.column("sensor_range"), 0.05)[:, None]
+    return bool(np.all(link_obstacle_geometry(starts, ends, obstacle_arrays(obstacles))[0] > margin))
+
+
 def _random_obstacles_sampler(rng: np.random.Generator, arm: ArmSpec):
-    angles, goal, _ = _random_reach_sampler(rng, arm)
-    origins, tips, _ = _arm_axes(arm, angles)
+    angles, origins, tips, goal = _random_reach(rng, arm)
     wanted = int(rng.integers(1, 5))
     obstacles: list[Obstacle] = []
-    margin = arm.column("sensor_range")[:, None]
     for _ in range(100 * wanted):
         if len(obstacles) == wanted:
             break
         candidate = random_obstacle(rng, arm)
-        arrays = obstacle_arrays([candidate])
-        clear_of_arm = np.all(link_obstacle_geometry(origins, tips, arrays)[0] > margin)
-        goal_gap = link_obstacle_geometry(goal[None], goal[None], arrays)[0]
-        if clear_of_arm and np.all(goal_gap > 0.05):
+        if _clear_of_arm_and_goal(arm, origins, tips, goal, [candidate]):
             obstacles.append(candidate)
     return angles, goal, tuple(obstacles)
 
@@ -305,7 +318,6 @@ def _blocking_bars_sampler(rng: np.random.Generator, arm: ArmSpec):
     Bars are kept clear of the start arm by the sensor range and of the goal by 50 mm; a
     sample that cannot be placed is redrawn.
     """
-    margin = arm.column("sensor_range")[:, None]
     middle = arm.num_modules // 2
     for _ in range(1000):
         angles = _random_pose(rng, arm)
@@ -317,10 +329,7 @@ def _blocking_bars_sampler(rng: np.random.Generator, arm: ArmSpec):
         if rng.random() < 0.5:
             paths.append((origins[middle], goal))
         bars = [_bar_across(rng, a, b, rng.uniform(0.35, 0.65), rng.uniform(0.25, 0.5) * arm.reach) for a, b in paths]
-        arrays = obstacle_arrays(bars)
-        clear_of_arm = np.all(link_obstacle_geometry(origins, tips, arrays)[0] > margin)
-        goal_gap = link_obstacle_geometry(goal[None], goal[None], arrays)[0]
-        if clear_of_arm and np.all(goal_gap > 0.05):
+        if _clear_of_arm_and_goal(arm, origins, tips, goal, bars):
             return angles, goal, tuple(bars)
     raise RuntimeError("could not place blocking bars clear of the start arm and the goal")
 
