@@ -165,6 +165,53 @@ def bare_case(physics_dt: float, actions, block: int | None = None):
     return run
 
 
+def own_work_case(actions):
+    """The env's step with its physics replaced by a no-op (joint state frozen after a few steps):
+    the env's own work per step, everything it adds to the physics."""
+    env = _env(0.01)
+    env.reset(seed=0)
+    for act in actions[:30]:
+        env.step(act)
+    env._sim.step = lambda *args, **kwargs: None  # a measurement device: the world stands still
+
+    def run() -> float:
+        step = env.step
+
+        def work() -> int:
+            for act in actions:
+                step(act)
+            return len(actions)
+
+        return per_unit(work)
+
+    return run
+
+
+def bare_queries_case(actions):
+    """The bare loop's per-step link-state read and closest-point queries alone (no stepping):
+    what the env replaces by its compiled kinematics and capsule distances."""
+    env = _env(0.01)
+    env.reset(seed=0)
+    sim = env._sim
+    cid, arm_id, obstacles = sim._cid, sim._arm_id, sim._obstacle_ids
+    links = list(range(2 * env.arm.num_modules))
+    sensor_range = float(env.arm.modules[0].sensor_range)
+
+    def run() -> float:
+        assert sim.connected  # the closure keeps the world alive
+
+        def work() -> int:
+            for _ in actions:
+                pybullet.getLinkStates(arm_id, links, physicsClientId=cid)
+                for body in obstacles:
+                    pybullet.getClosestPoints(arm_id, body, sensor_range, physicsClientId=cid)
+            return len(actions)
+
+        return per_unit(work)
+
+    return run
+
+
 def profile(actions, steps: int = 300) -> None:
     """Where an env step's time goes: cProfile over ``steps`` steps at the defaults, as shares of the step."""
     import cProfile
@@ -306,6 +353,12 @@ def main() -> None:
             f"| {physics_dt:.4g} | {substeps} | {bare:.0f} | {ours:.0f} | {statistics.median(ratios):.2f}× "
             f"({low:.2f}–{high:.2f}) | {ours - bare:.0f} µs |"
         )
+    samples = interleaved_samples(
+        {"own": own_work_case(actions), "queries": bare_queries_case(actions)}, rounds=args.rounds
+    )
+    own, queries = (statistics.median(samples[name]) * 1e6 for name in ("own", "queries"))
+    print(f"\nthe env's own work per step (its physics replaced by a no-op): {own:.1f} µs")
+    print(f"the bare loop's link-state read and closest-point queries per step: {queries:.1f} µs")
     if args.instructions:
         _print_instructions()
     if args.profile:

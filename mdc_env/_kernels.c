@@ -403,7 +403,8 @@ static PyObject *k_read(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
  *              velocities (B,N,2), proximity (B,N) bool, obstacle_point (B,N,3),
  *              obstacle_distance (B,N), healthy (B,N) bool, constants (N,D) float32, out (B,N,D) float32)
  * Every agent's row as mdc_env.core.OBSERVATION_FIELDS (D = 18); `constants` carries the fields
- * that never change (hops, link length). */
+ * that never change (hops, link length). With a list of N agent names as `out` (one arm), returns
+ * a dict of new (D,) float32 arrays instead: the parallel env's observations in one call. */
 #define OBS_DIM 18
 
 static double wrap_angle(double a) {
@@ -414,55 +415,96 @@ static double wrap_angle(double a) {
     return r - M_PI;
 }
 
+/* One agent's row: arm k's module i (flat index `link`), laid out as OBSERVATION_FIELDS. */
+typedef struct {
+    const float *constants;
+    const double *rot, *org, *ee, *goal, *q, *qd, *point, *odist;
+    const char *prox, *healthy;
+    Py_ssize_t n;
+} ObservationInputs;
+
+static void observation_row(const ObservationInputs *in, Py_ssize_t k, Py_ssize_t i, float *row) {
+    const Py_ssize_t link = k * in->n + i;
+    const double *r = in->rot + 9 * link, *o = in->org + 3 * link;
+    memcpy(row, in->constants + OBS_DIM * i, OBS_DIM * sizeof(float));
+    const double *targets[2] = {in->ee + 3 * k, in->goal + 3 * k};
+    for (int p = 0; p < 2; p++) {
+        const double rel[3] = {targets[p][0] - o[0], targets[p][1] - o[1], targets[p][2] - o[2]};
+        for (int col = 0; col < 3; col++)
+            row[3 * p + col] = (float)(rel[0] * r[col] + rel[1] * r[3 + col] + rel[2] * r[6 + col]);
+    }
+    row[6] = (float)wrap_angle(in->q[2 * link]);
+    row[7] = (float)wrap_angle(in->q[2 * link + 1]);
+    row[8] = (float)in->qd[2 * link];
+    row[9] = (float)in->qd[2 * link + 1];
+    row[10] = in->prox[link] ? 1.0f : 0.0f;
+    row[11] = (float)in->point[3 * link];
+    row[12] = (float)in->point[3 * link + 1];
+    row[13] = (float)in->point[3 * link + 2];
+    row[14] = (float)in->odist[link];
+    row[15] = in->healthy[link] ? 1.0f : 0.0f;
+}
+
+/* observations(..., agents list) for one arm: {agent: new (18,) float32 array}, agent i module i. */
+static PyObject *observation_dict(const ObservationInputs *in, Py_ssize_t nb, PyObject *agents) {
+    const Py_ssize_t n = in->n;
+    if (nb != 1 || PyList_GET_SIZE(agents) != n) {
+        PyErr_SetString(PyExc_ValueError, "an agents list takes one arm's readings, one agent per module");
+        return NULL;
+    }
+    PyObject *result = PyDict_New();
+    if (!result) return NULL;
+    npy_intp dims[1] = {OBS_DIM};
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *row = PyArray_SimpleNew(1, dims, NPY_FLOAT32);
+        if (!row) {
+            Py_DECREF(result);
+            return NULL;
+        }
+        observation_row(in, 0, i, (float *)PyArray_DATA((PyArrayObject *)row));
+        const int failed = PyDict_SetItem(result, PyList_GET_ITEM(agents, i), row);
+        Py_DECREF(row);
+        if (failed) {
+            Py_DECREF(result);
+            return NULL;
+        }
+    }
+    return result;
+}
+
 static PyObject *k_observations(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (!check_nargs(nargs, 12, "observations")) return NULL;
     NEW_BUFFERS(bufs);
     PyObject *result = NULL;
-    const float *constants = take(&bufs, args[10], 'f', 0, -1, "constants");
-    if (!constants) goto done;
-    const Py_ssize_t n = items_of(&bufs) / OBS_DIM;
+    ObservationInputs in;
+    in.constants = take(&bufs, args[10], 'f', 0, -1, "constants");
+    if (!in.constants) goto done;
+    const Py_ssize_t n = in.n = items_of(&bufs) / OBS_DIM;
     if (n * OBS_DIM != items_of(&bufs)) {
         PyErr_SetString(PyExc_ValueError, "constants must have shape (N, 18)");
         goto done;
     }
-    const double *ee = take(&bufs, args[2], 'd', 0, -1, "end_effector");
-    if (!ee) goto done;
+    in.ee = take(&bufs, args[2], 'd', 0, -1, "end_effector");
+    if (!in.ee) goto done;
     const Py_ssize_t nb = items_of(&bufs) / 3;
-    const double *rot = take(&bufs, args[0], 'd', 0, nb * n * 9, "rotations");
-    const double *org = rot ? take(&bufs, args[1], 'd', 0, nb * n * 3, "origins") : NULL;
-    const double *goal = org ? take(&bufs, args[3], 'd', 0, nb * 3, "goal") : NULL;
-    const double *q = goal ? take(&bufs, args[4], 'd', 0, nb * n * 2, "angles") : NULL;
-    const double *qd = q ? take(&bufs, args[5], 'd', 0, nb * n * 2, "velocities") : NULL;
-    const char *prox = qd ? take(&bufs, args[6], '?', 0, nb * n, "proximity") : NULL;
-    const double *point = prox ? take(&bufs, args[7], 'd', 0, nb * n * 3, "obstacle_point") : NULL;
-    const double *odist = point ? take(&bufs, args[8], 'd', 0, nb * n, "obstacle_distance") : NULL;
-    const char *healthy = odist ? take(&bufs, args[9], '?', 0, nb * n, "healthy") : NULL;
-    float *out = healthy ? take(&bufs, args[11], 'f', 1, nb * n * OBS_DIM, "out") : NULL;
-    if (!out) goto done;
-    for (Py_ssize_t k = 0; k < nb; k++) {
-        for (Py_ssize_t i = 0; i < n; i++) {
-            const Py_ssize_t link = k * n + i;
-            const double *r = rot + 9 * link, *o = org + 3 * link;
-            float *row = out + OBS_DIM * link;
-            memcpy(row, constants + OBS_DIM * i, OBS_DIM * sizeof(float));
-            const double *targets[2] = {ee + 3 * k, goal + 3 * k};
-            for (int p = 0; p < 2; p++) {
-                const double rel[3] = {targets[p][0] - o[0], targets[p][1] - o[1], targets[p][2] - o[2]};
-                for (int col = 0; col < 3; col++)
-                    row[3 * p + col] = (float)(rel[0] * r[col] + rel[1] * r[3 + col] + rel[2] * r[6 + col]);
-            }
-            row[6] = (float)wrap_angle(q[2 * link]);
-            row[7] = (float)wrap_angle(q[2 * link + 1]);
-            row[8] = (float)qd[2 * link];
-            row[9] = (float)qd[2 * link + 1];
-            row[10] = prox[link] ? 1.0f : 0.0f;
-            row[11] = (float)point[3 * link];
-            row[12] = (float)point[3 * link + 1];
-            row[13] = (float)point[3 * link + 2];
-            row[14] = (float)odist[link];
-            row[15] = healthy[link] ? 1.0f : 0.0f;
-        }
+    if (!((in.rot = take(&bufs, args[0], 'd', 0, nb * n * 9, "rotations")) &&
+          (in.org = take(&bufs, args[1], 'd', 0, nb * n * 3, "origins")) &&
+          (in.goal = take(&bufs, args[3], 'd', 0, nb * 3, "goal")) &&
+          (in.q = take(&bufs, args[4], 'd', 0, nb * n * 2, "angles")) &&
+          (in.qd = take(&bufs, args[5], 'd', 0, nb * n * 2, "velocities")) &&
+          (in.prox = take(&bufs, args[6], '?', 0, nb * n, "proximity")) &&
+          (in.point = take(&bufs, args[7], 'd', 0, nb * n * 3, "obstacle_point")) &&
+          (in.odist = take(&bufs, args[8], 'd', 0, nb * n, "obstacle_distance")) &&
+          (in.healthy = take(&bufs, args[9], '?', 0, nb * n, "healthy"))))
+        goto done;
+    if (PyList_Check(args[11])) {
+        result = observation_dict(&in, nb, args[11]);
+        goto done;
     }
+    float *out = take(&bufs, args[11], 'f', 1, nb * n * OBS_DIM, "out");
+    if (!out) goto done;
+    for (Py_ssize_t k = 0; k < nb; k++)
+        for (Py_ssize_t i = 0; i < n; i++) observation_row(&in, k, i, out + OBS_DIM * (k * n + i));
     result = Py_NewRef(Py_None);
 done:
     release(&bufs);

@@ -428,7 +428,7 @@ class ModularArmEnv(ParallelEnv):
         # self._healthy is already the health at self.time: reset and every step's end set it.
         workspace = self._workspace
         velocities = workspace.limit_velocity(command, readings, self._healthy)
-        self._sim.step(velocities, self._locked, float(readings.clearance[0]))
+        self._sim.step(velocities, self._locked, readings.clearance.item())
         self._cycle += 1
         previous = readings
         self._readings = readings = self._read()
@@ -436,8 +436,8 @@ class ModularArmEnv(ParallelEnv):
 
         batch_terms, batch_reward, batch_success = workspace.reward(previous, readings, command)
         terms = dict(zip(core.REWARD_TERMS, batch_terms[0].tolist(), strict=True))
-        reward = float(batch_reward[0])
-        success = bool(batch_success[0])
+        reward = batch_reward.item()  # (one arm: .item() gives the Python scalar directly)
+        success = batch_success.item()
         terminated = success and self.terminate_on_success
         truncated = self._cycle >= self.max_cycles and not terminated
         observations = self._observations()
@@ -496,27 +496,23 @@ class ModularArmEnv(ParallelEnv):
         pose = self._sim.pose if self._sim_has_pose else None
         return self._workspace.read(angles[None], velocities[None], contacts[None], pose)
 
-    def _observation_matrix(self) -> np.ndarray:
-        r = self._readings
-        assert r is not None
-        return self._workspace.observations(r, self._healthy[None])[0]
-
     def _observations(self) -> dict[str, np.ndarray]:
-        return dict(zip(self.possible_agents, self._observation_matrix(), strict=True))  # rows: views
+        assert self._readings is not None
+        return self._workspace.observation_dict(self._readings, self._healthy[None], self.possible_agents)
 
     def _infos(self, terms: dict[str, float]) -> dict[str, dict[str, Any]]:
         r = self._readings
         assert r is not None
-        distance = float(r.distance[0])
+        distance = r.distance.item()
         shared = {
             "end_effector": r.end_effector[0].copy(),
             "goal": self._goal[0].copy(),
             "distance": distance,
             "is_success": distance <= self.success_tolerance,
             "collisions": sum(r.contacts[0].tolist()),  # a Python sum of 6 ints: cheaper than numpy's
-            "min_clearance": float(r.clearance[0]),
+            "min_clearance": r.clearance.item(),
             "time": self.time,
-            "saturated_joints": int(r.saturated_joints[0]),
+            "saturated_joints": r.saturated_joints.item(),
             "failed_modules": self._failed_count,
             "reward_terms": terms,
             "proximity": False,

@@ -126,27 +126,41 @@ class Workspace:
         """:func:`core.observation_matrix` with ``healthy`` ``(B, N)`` (``(B, N, OBS_DIM)`` float32, a new array)."""
         compiled = kernels.compiled
         if compiled is not None:
-            r = readings
             out = np.empty(self._observation_shape, dtype=np.float32)
             try:
-                compiled.observations(
-                    r.rotations,
-                    r.origins,
-                    r.end_effector,
-                    self.goal,
-                    r.angles,
-                    r.velocities,
-                    r.proximity,
-                    r.obstacle_point,
-                    r.obstacle_distance,
-                    healthy,
-                    self.constants.observation_constants,
-                    out,
-                )
+                compiled.observations(*self._observation_inputs(readings, healthy), out)
                 return out
             except TypeError:  # readings not laid out as the kernel takes them: the general path
                 pass
         return core.observation_matrix(readings, self.goal, healthy, self.constants)
+
+    def observation_dict(self, readings: Readings, healthy: np.ndarray, agents: list[str]) -> dict[str, np.ndarray]:
+        """One arm's observations as ``{agent: (OBS_DIM,) float32 array}``, agent ``i`` module ``i``:
+        new arrays, each its own, which one kernel call builds."""
+        compiled = kernels.compiled
+        if compiled is not None:
+            try:
+                return compiled.observations(*self._observation_inputs(readings, healthy), agents)
+            except TypeError:  # readings not laid out as the kernel takes them: the general path
+                pass
+        matrix = core.observation_matrix(readings, self.goal, healthy, self.constants)[0]
+        return {agent: row.copy() for agent, row in zip(agents, matrix, strict=True)}
+
+    def _observation_inputs(self, r: Readings, healthy: np.ndarray) -> tuple:
+        """The observation kernel's arguments but its output, in its order."""
+        return (
+            r.rotations,
+            r.origins,
+            r.end_effector,
+            self.goal,
+            r.angles,
+            r.velocities,
+            r.proximity,
+            r.obstacle_point,
+            r.obstacle_distance,
+            healthy,
+            self.constants.observation_constants,
+        )
 
     def reward(
         self, previous: Readings, readings: Readings, command: np.ndarray

@@ -134,3 +134,34 @@ def test_workspace_takes_views_and_other_dtypes_through_the_general_path():
     expected = core.reward_matrix(readings.distance, readings, command, WEIGHTS, 0.02)
     for a, b in zip(workspace.reward(readings, readings, command), expected, strict=True):  # int32 contacts
         np.testing.assert_array_equal(a, b)
+
+
+def test_observation_dict_holds_each_agents_own_row_of_the_observation_matrix(kernel_mode):
+    rng, constants, obstacles, goal, workspace = _setup(1)
+    readings = workspace.read(*_state(rng, 1))
+    healthy = np.array([[True, False, True, True, True, True]])
+    agents = [f"module_{i}" for i in range(6)]
+    observations = workspace.observation_dict(readings, healthy, agents)
+    matrix = core.observation_matrix(readings, goal, healthy, constants)[0]
+    assert list(observations) == agents
+    for i, agent in enumerate(agents):
+        row = observations[agent]
+        assert row.dtype == np.float32 and row.shape == (core.OBS_DIM,)
+        np.testing.assert_array_equal(row, matrix[i])
+    observations["module_0"][:] = 7.0  # each its own array: writing one leaves the others
+    assert not np.any(observations["module_1"] == 7.0)
+
+
+def test_observation_dict_rejects_a_batch_or_a_wrong_agent_count():
+    if kernels.compiled is None:
+        pytest.skip("compiled kernels not built")
+    rng, constants, obstacles, goal, workspace = _setup(2)
+    readings = workspace.read(*_state(rng, 2))
+    inputs = workspace._observation_inputs(readings, np.ones((2, 6), dtype=bool))
+    with pytest.raises(ValueError, match="one arm"):
+        kernels.compiled.observations(*inputs, [f"module_{i}" for i in range(6)])
+    rng, constants, obstacles, goal, workspace = _setup(1)
+    readings = workspace.read(*_state(rng, 1))
+    inputs = workspace._observation_inputs(readings, np.ones((1, 6), dtype=bool))
+    with pytest.raises(ValueError, match="one agent per module"):
+        kernels.compiled.observations(*inputs, ["module_0"])
