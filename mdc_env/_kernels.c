@@ -554,17 +554,26 @@ static PyObject *k_limit_velocity(PyObject *self, PyObject *const *args, Py_ssiz
     if (nargs == 10 && !(scale = take(&bufs, args[9], 'd', 0, n, "scale"))) goto done;
     for (Py_ssize_t k = 0; k < nb * n; k++) {
         const Py_ssize_t i = k % n;
+        const double dv = amax[i] * dt;
         for (int j = 0; j < 2; j++) {
             const Py_ssize_t x = 2 * k + j;
             double v = scale ? target[x] * scale[i] : target[x];
             v = v < -vmax[i] ? -vmax[i] : (v > vmax[i] ? vmax[i] : v);
-            const double dv = amax[i] * dt;
             v = v < qd[x] - dv ? qd[x] - dv : v;
             v = v > qd[x] + dv ? qd[x] + dv : v;
-            const double up = braking_speed(limit[i] - q[x], amax[i], dt);
-            const double down = braking_speed(limit[i] + q[x], amax[i], dt);
-            v = fmin(v, up > 0.0 ? up : 0.0);
-            v = fmax(v, -(down > 0.0 ? down : 0.0));
+            /* Twice an upper bound on the distance needed to stop from |v|: with more room than
+             * that, the braking speed is at least 2|v| and its bound cannot bind, so it is not
+             * computed (the same result; most joints are that far from their stops). */
+            const double far = 2.0 * dt * fabs(v) * (fabs(v) / dv + 1.0);
+            const double room_up = limit[i] - q[x], room_down = limit[i] + q[x];
+            if (!(room_up > far)) {
+                const double up = braking_speed(room_up, amax[i], dt);
+                v = fmin(v, up > 0.0 ? up : 0.0);
+            }
+            if (!(room_down > far)) {
+                const double down = braking_speed(room_down, amax[i], dt);
+                v = fmax(v, -(down > 0.0 ? down : 0.0));
+            }
             out[x] = (healthy && !healthy[k]) ? 0.0 : v;
         }
     }

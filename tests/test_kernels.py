@@ -119,7 +119,26 @@ def test_compiled_actuator_limits_equal_the_numpy_reference(with_health, numpy_r
     fast = actuators.limit_velocity(*args)
     numpy_reference()
     ref = actuators.limit_velocity(*args)
-    np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(fast, ref)  # bitwise: the kernel skips only braking bounds that cannot bind
+
+
+def test_compiled_actuator_limits_skip_no_braking_bound_that_binds(numpy_reference):
+    """Near the stops (where the braking bound binds) and far from them (where the kernel skips it),
+    at speeds up to four times the limit (after a contact), the kernel equals the reference bitwise."""
+    rng = np.random.default_rng(11)
+    constants = core.ArmConstants.from_arm(_arm())
+    shape = (2000, 6, 2)
+    limit = float(constants.joint_limit[0, 0])
+    room = rng.choice([0.0, 1e-9, 1e-4, 1e-2, 0.05, 0.2, 1.0], size=shape) * rng.uniform(0.5, 1.5, shape)
+    q = np.where(rng.random(shape) < 0.5, limit - room, -limit + room)
+    qd = rng.uniform(-4.0, 4.0, shape) * rng.choice([0.0, 0.01, 1.0], size=shape)
+    target = rng.uniform(-6.0, 6.0, shape) * rng.choice([-0.0, 0.0, 1.0], size=shape)
+    args = (target, q, qd, constants.joint_limit, constants.max_velocity, constants.max_acceleration, 0.1)
+    fast = actuators.limit_velocity(*args)
+    numpy_reference()
+    ref = actuators.limit_velocity(*args)
+    assert fast.tobytes() == ref.tobytes()  # signed zeros included
+    assert (fast != np.minimum(np.maximum(target, -constants.max_velocity), constants.max_velocity)).any()
 
 
 def test_mdc_paths_with_compiled_kernels_equal_the_numpy_reference(numpy_reference):
