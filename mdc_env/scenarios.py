@@ -33,8 +33,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from mdc_env.arm import SIMULATION_MODULE, ArmSpec, ModuleSpec, replace_module, uniform_arm
-from mdc_env.kinematics import forward_kinematics
-from mdc_env.obstacles import Bar, Obstacle, Sphere, link_obstacle_geometry, obstacle_arrays
+from mdc_env.kinematics import closest_points_segments, forward_kinematics
+from mdc_env.obstacles import Bar, Obstacle, Sphere, obstacle_arrays
 
 __all__ = [
     "Episode",
@@ -64,25 +64,50 @@ class Episode:
     failures: tuple[Failure, ...]
 
 
-Sampler = Callable[[np.random.Generator, ArmSpec], tuple[np.ndarray, np.ndarray, tuple[Obstacle, ...]]]
+Drawn = tuple[np.ndarray, np.ndarray, tuple[Obstacle, ...]]  # start angles (N, 2) rad, goal (3,) m, obstacles
+Sampler = Callable[[np.random.Generator, ArmSpec], Drawn]
+#: Draws one episode from each generator at once; must draw what ``Sampler`` would from each.
+BatchSampler = Callable[[Sequence[np.random.Generator], ArmSpec], list[Drawn]]
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named family of episodes on one arm."""
+    """A named family of episodes on one arm.
+
+    Episodes come from ``sampler`` (one generator) or ``batch_sampler`` (one episode per
+    generator, computed in lockstep: the batched env resets many arms at once). A scenario
+    with a batch sampler draws through it either way, a batch of one for :meth:`sample`.
+    """
 
     name: str
     description: str
     arm: ArmSpec
-    sampler: Sampler = field(repr=False)
+    sampler: Sampler | None = field(default=None, repr=False)
     max_cycles: int = 300
     success_tolerance: float = 0.01  # m
     goal: np.ndarray | None = None  # fixed goal override (world m)
     obstacles: tuple[Obstacle, ...] | None = None  # fixed obstacle override
     failures: tuple[Failure, ...] = ()
+    batch_sampler: BatchSampler | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.sampler is None and self.batch_sampler is None:
+            raise ValueError(f"scenario {self.name!r} needs a sampler or a batch_sampler")
 
     def sample(self, rng: np.random.Generator) -> Episode:
-        angles, goal, obstacles = self.sampler(rng, self.arm)
+        return self.sample_many([rng])[0]
+
+    def sample_many(self, rngs: Sequence[np.random.Generator]) -> list[Episode]:
+        """One episode from each generator: the episodes ``sample`` would give one by one, and
+        the generators left in the same states (the work is batched where the scenario can)."""
+        if self.batch_sampler is not None:
+            drawn = self.batch_sampler(list(rngs), self.arm)
+        else:
+            assert self.sampler is not None
+            drawn = [self.sampler(rng, self.arm) for rng in rngs]
+        return [self._episode(*d) for d in drawn]
+
+    def _episode(self, angles: np.ndarray, goal: np.ndarray, obstacles: Sequence[Obstacle]) -> Episode:
         if self.goal is not None:
             goal = self.goal
         if self.obstacles is not None:
@@ -218,13 +243,32 @@ def _arm_axes(arm: ArmSpec, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return origins, tips, ee
 
 
-def _random_goal(rng: np.random.Generator, arm: ArmSpec, start_ee: np.ndarray) -> np.ndarray:
-    """The end effector of another random pose, at least 10 % of the reach from the start."""
+def _random_poses(rngs: Sequence[np.random.Generator], arm: ArmSpec) -> np.ndarray:
+    """``(K, N, 2)``: one :func:`_random_pose` from each generator."""
+    if not rngs:
+        return np.zeros((0, arm.num_modules, 2))
+    return np.stack([_random_pose(rng, arm) for rng in rngs])
+
+
+def _random_goals(rngs: Sequence[np.random.Generator], arm: ArmSpec, start_ee: np.ndarray) -> np.ndarray:
+    """``(K, 3)``: for each generator the end effector of another random pose, at least 10 % of the
+    reach from its start ``start_ee[k]`` (drawn again, from that generator, until it is)."""
+    goals = np.empty((len(rngs), 3))
+    pending = list(range(len(rngs)))
     for _ in range(1000):
-        goal = _arm_axes(arm, _random_pose(rng, arm))[2]
-        if np.linalg.norm(goal - start_ee) >= 0.1 * arm.reach:
-            return goal
-    raise RuntimeError("could not sample a goal away from the start pose")
+        if not pending:
+            return goals
+        ends = _arm_axes(arm, _random_poses([rngs[k] for k in pending], arm))[2]
+        still = []
+        for end, k in zip(ends, pending, strict=True):
+            if np.linalg.norm(end - start_ee[k]) >= 0.1 * arm.reach:
+                goals[k] = end
+            else:
+                still.append(k)
+        pending = still
+    if pending:
+        raise RuntimeError("could not sample a goal away from the start pose")
+    return goals
 
 
 # -- samplers -------------------------------------------------------------------------------
@@ -239,24 +283,27 @@ PAPER_TWO_BARS = (
 )
 
 
-def _paper_reach_sampler(rng: np.random.Generator, arm: ArmSpec):
+def _paper_reach_sampler(rng: np.random.Generator, arm: ArmSpec) -> Drawn:
     return _straight_along_minus_x(arm), PAPER_REACH_GOAL, ()
 
 
-def _paper_two_bars_sampler(rng: np.random.Generator, arm: ArmSpec):
+def _paper_two_bars_sampler(rng: np.random.Generator, arm: ArmSpec) -> Drawn:
     return _uniform_bend_pose(arm, PAPER_TWO_BARS_START), PAPER_TWO_BARS_GOAL, PAPER_TWO_BARS
 
 
-def _random_reach(rng: np.random.Generator, arm: ArmSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """A random start pose, its link axes (origins, tips) and a random goal away from its end effector."""
-    angles = _random_pose(rng, arm)
+def _random_reach(
+    rngs: Sequence[np.random.Generator], arm: ArmSpec
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per generator a random start pose ``(K, N, 2)``, its link axes (origins, tips ``(K, N, 3)``)
+    and a random goal ``(K, 3)`` away from its end effector."""
+    angles = _random_poses(rngs, arm)
     origins, tips, start_ee = _arm_axes(arm, angles)
-    return angles, origins, tips, _random_goal(rng, arm, start_ee)
+    return angles, origins, tips, _random_goals(rngs, arm, start_ee)
 
 
-def _random_reach_sampler(rng: np.random.Generator, arm: ArmSpec):
-    angles, _, _, goal = _random_reach(rng, arm)
-    return angles, goal, ()
+def _random_reach_sampler(rngs: Sequence[np.random.Generator], arm: ArmSpec) -> list[Drawn]:
+    angles, _, _, goals = _random_reach(rngs, arm)
+    return [(a.copy(), g, ()) for a, g in zip(angles, goals, strict=True)]
 
 
 def random_obstacle(rng: np.random.Generator, arm: ArmSpec) -> Obstacle:
@@ -272,29 +319,42 @@ def random_obstacle(rng: np.random.Generator, arm: ArmSpec) -> Obstacle:
     return Sphere(center=centre, radius=rng.uniform(0.03, 0.08))
 
 
-def _clear_of_arm_and_goal(
-    arm: ArmSpec, origins: np.ndarray, tips: np.ndarray, goal: np.ndarray, obstacles: Sequence[Obstacle]
-) -> bool:
-    """Whether ``obstacles`` stay a sensor range off every link axis and 50 mm off the goal.
+def _clear_of_arms_and_goals(
+    arm: ArmSpec, origins: np.ndarray, tips: np.ndarray, goals: np.ndarray, obstacles: Sequence[Obstacle]
+) -> np.ndarray:
+    """``(P,)``: whether obstacle ``p`` stays a sensor range off every link axis of arm pose ``p``
+    (``origins``/``tips`` ``(P, N, 3)``) and 50 mm off its goal (``goals`` ``(P, 3)``).
 
-    The goal is checked as one more (zero-length) segment, so one distance call covers both.
+    The goal is checked as one more, zero-length, segment, so one distance computation covers
+    all; each (segment, obstacle) distance is the one :func:`link_obstacle_geometry` gives.
     """
-    starts, ends = np.vstack([origins, goal]), np.vstack([tips, goal])
-    margin = np.append(arm.column("sensor_range"), 0.05)[:, None]
-    return bool(np.all(link_obstacle_geometry(starts, ends, obstacle_arrays(obstacles))[0] > margin))
+    starts = np.concatenate([origins, goals[:, None]], axis=1)[:, :, None, :]  # (P, N + 1, 1, 3)
+    ends = np.concatenate([tips, goals[:, None]], axis=1)[:, :, None, :]
+    arrays = obstacle_arrays(obstacles)  # row p: obstacle p
+    c1, c2 = closest_points_segments(starts, ends, arrays.starts[:, None, None, :], arrays.ends[:, None, None, :])
+    delta = c1 - c2
+    gap = np.sqrt(np.einsum("...i,...i->...", delta, delta)) - arrays.radii[:, None, None]
+    margin = np.append(arm.column("sensor_range"), 0.05)[:, None]  # (N + 1, 1)
+    return np.all(gap > margin, axis=(1, 2))
 
 
-def _random_obstacles_sampler(rng: np.random.Generator, arm: ArmSpec):
-    angles, origins, tips, goal = _random_reach(rng, arm)
-    wanted = int(rng.integers(1, 5))
-    obstacles: list[Obstacle] = []
-    for _ in range(100 * wanted):
-        if len(obstacles) == wanted:
-            break
-        candidate = random_obstacle(rng, arm)
-        if _clear_of_arm_and_goal(arm, origins, tips, goal, [candidate]):
-            obstacles.append(candidate)
-    return angles, goal, tuple(obstacles)
+def _random_obstacles_sampler(rngs: Sequence[np.random.Generator], arm: ArmSpec) -> list[Drawn]:
+    """``random_reach`` with 1–4 random obstacles per arm, each drawn until it is clear of the
+    start arm and the goal (at most 100 draws per obstacle wanted)."""
+    angles, origins, tips, goals = _random_reach(rngs, arm)
+    wanted = [int(rng.integers(1, 5)) for rng in rngs]
+    found: list[list[Obstacle]] = [[] for _ in rngs]
+    draws = [0] * len(rngs)
+    active = list(range(len(rngs)))
+    while active:  # one candidate per arm still short of obstacles, checked together
+        candidates = [random_obstacle(rngs[k], arm) for k in active]
+        clear = _clear_of_arms_and_goals(arm, origins[active], tips[active], goals[active], candidates)
+        for k, candidate, ok in zip(active, candidates, clear.tolist(), strict=True):
+            draws[k] += 1
+            if ok:
+                found[k].append(candidate)
+        active = [k for k in active if len(found[k]) < wanted[k] and draws[k] < 100 * wanted[k]]
+    return [(a.copy(), g, tuple(obs)) for a, g, obs in zip(angles, goals, found, strict=True)]
 
 
 #: ``blocking_bars``: minimum start-to-goal distance of the end effector (fraction of the reach).
@@ -311,27 +371,47 @@ def _bar_across(rng: np.random.Generator, a: np.ndarray, b: np.ndarray, fraction
     return Bar(start=centre - half_length * direction, end=centre + half_length * direction, radius=PAPER_BAR_RADIUS)
 
 
-def _blocking_bars_sampler(rng: np.random.Generator, arm: ArmSpec):
+def _blocking_bars_sampler(rngs: Sequence[np.random.Generator], arm: ArmSpec) -> list[Drawn]:
     """1-2 bars in the arm's way: the first crosses the straight start→goal path of the end effector,
     the second (half the episodes) crosses the straight path from the arm's middle joint to the goal.
 
     Bars are kept clear of the start arm by the sensor range and of the goal by 50 mm; a
-    sample that cannot be placed is redrawn.
+    sample that cannot be placed is redrawn (all of it: pose, goal and bars).
     """
     middle = arm.num_modules // 2
+    drawn: list[Drawn | None] = [None] * len(rngs)
+    pending = list(range(len(rngs)))
     for _ in range(1000):
-        angles = _random_pose(rng, arm)
+        if not pending:
+            break
+        rows = [rngs[k] for k in pending]
+        angles = _random_poses(rows, arm)
         origins, tips, start_ee = _arm_axes(arm, angles)
-        goal = _arm_axes(arm, _random_pose(rng, arm))[2]
-        if np.linalg.norm(goal - start_ee) < BLOCKING_MIN_TRAVEL * arm.reach:
-            continue
-        paths = [(start_ee, goal)]
-        if rng.random() < 0.5:
-            paths.append((origins[middle], goal))
-        bars = [_bar_across(rng, a, b, rng.uniform(0.35, 0.65), rng.uniform(0.25, 0.5) * arm.reach) for a, b in paths]
-        if _clear_of_arm_and_goal(arm, origins, tips, goal, bars):
-            return angles, goal, tuple(bars)
-    raise RuntimeError("could not place blocking bars clear of the start arm and the goal")
+        goals = _arm_axes(arm, _random_poses(rows, arm))[2]
+        placed: list[tuple[int, int, list[Bar]]] = []  # (row, arm, bars) of the samples that travel far enough
+        for j, k in enumerate(pending):
+            if np.linalg.norm(goals[j] - start_ee[j]) < BLOCKING_MIN_TRAVEL * arm.reach:
+                continue
+            rng = rngs[k]
+            paths = [(start_ee[j], goals[j])]
+            if rng.random() < 0.5:
+                paths.append((origins[j, middle], goals[j]))
+            bars = [
+                _bar_across(rng, a, b, rng.uniform(0.35, 0.65), rng.uniform(0.25, 0.5) * arm.reach) for a, b in paths
+            ]
+            placed.append((j, k, bars))
+        pairs = [j for j, _, bars in placed for _ in bars]  # one check per (sample, bar)
+        clear = _clear_of_arms_and_goals(
+            arm, origins[pairs], tips[pairs], goals[pairs], [bar for _, _, bars in placed for bar in bars]
+        ).tolist()
+        for j, k, bars in placed:
+            if all(clear[: len(bars)]):
+                drawn[k] = (angles[j].copy(), goals[j], tuple(bars))
+            clear = clear[len(bars) :]
+        pending = [k for k in pending if drawn[k] is None]
+    if pending:
+        raise RuntimeError("could not place blocking bars clear of the start arm and the goal")
+    return drawn  # type: ignore[return-value]  # every entry is set once nothing is pending
 
 
 # -- registry -------------------------------------------------------------------------------
@@ -374,21 +454,21 @@ _BASE: dict[str, Callable[[], Scenario]] = {
         "random_reach",
         "Random start pose (|angle| <= 60 deg) and the end effector of another random pose as goal.",
         _paper_arm(),
-        _random_reach_sampler,
+        batch_sampler=_random_reach_sampler,
         max_cycles=200,
     ),
     "random_obstacles": lambda: Scenario(
         "random_obstacles",
         "random_reach with 1-4 random bars and spheres, clear of the start arm (by the sensor range) and the goal.",
         _paper_arm(),
-        _random_obstacles_sampler,
+        batch_sampler=_random_obstacles_sampler,
         max_cycles=300,
     ),
     "blocking_bars": lambda: Scenario(
         "blocking_bars",
         "Random start and goal >= 35 % of the reach apart, with 1-2 bars across the straight way to the goal.",
         _paper_arm(),
-        _blocking_bars_sampler,
+        batch_sampler=_blocking_bars_sampler,
         max_cycles=300,
     ),
 }

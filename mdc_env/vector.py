@@ -149,7 +149,7 @@ class BatchedArmEnv:
 
     def _start(self, rows: np.ndarray) -> None:
         """Sample and start new episodes on ``rows``."""
-        episodes = [self.scenario.sample(self._rngs[k]) for k in rows]
+        episodes = self.scenario.sample_many([self._rngs[k] for k in rows])  # in lockstep, as one by one
         for k, episode in zip(rows, episodes, strict=True):
             self.episodes[k] = episode
             self._obstacle_lists[k] = episode.obstacles

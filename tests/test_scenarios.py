@@ -96,3 +96,37 @@ def test_two_bars_start_unreachable_for_a_short_arm_is_an_error():
     s = make_scenario("paper_two_bars", num_modules=3)
     with pytest.raises(ValueError, match="end effector"):
         s.sample(np.random.default_rng(0))
+
+
+def _episode_bytes(episode) -> tuple:
+    obstacles = [(type(o).__name__, o.start, o.end, o.radius) for o in episode.obstacles]
+    return episode.joint_angles.tobytes(), episode.goal.tobytes(), obstacles, episode.failures
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("overrides", [{}, {"num_modules": 9}, {"goal": (0.1, 0.2, 0.3)}], ids=["default", "9", "goal"])
+def test_sample_many_draws_bitwise_the_episodes_sample_draws_one_by_one(name, overrides):
+    if name == "paper_two_bars" and "num_modules" in overrides:
+        pytest.skip("the paper's uniformly bent start needs joints beyond ±180° on 9 modules")
+    scenario = make_scenario(name, **overrides)
+    together = [np.random.default_rng(seed) for seed in range(40)]
+    alone = [np.random.default_rng(seed) for seed in range(40)]
+    for _ in range(3):  # the generators are left where one-by-one sampling leaves them
+        many = scenario.sample_many(together)
+        single = [scenario.sample(rng) for rng in alone]
+        assert [_episode_bytes(e) for e in many] == [_episode_bytes(e) for e in single]
+    assert scenario.sample_many([]) == []
+
+
+def test_a_scenario_needs_a_sampler():
+    from mdc_env.scenarios import Scenario
+
+    with pytest.raises(ValueError, match="sampler"):
+        Scenario("nothing", "no sampler", make_scenario("paper_reach").arm)
+    custom = Scenario("fixed", "one sampler", make_scenario("paper_reach").arm, lambda rng, arm: _fixed(rng, arm))
+    episodes = custom.sample_many([np.random.default_rng(0), np.random.default_rng(1)])
+    assert [e.goal.tolist() for e in episodes] == [[0.1, 0.0, 0.5]] * 2
+
+
+def _fixed(rng, arm):
+    return np.zeros((arm.num_modules, 2)), np.array([0.1, 0.0, 0.5]), ()
