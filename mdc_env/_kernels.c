@@ -131,7 +131,7 @@ static double clamp01(double x) { return x < 0.0 ? 0.0 : (x > 1.0 ? 1.0 : x); }
  *          axis_distance_out (B,N,M), s_out (B,N,M), t_out (B,N,M))
  * Frames F_i = F_{i-1} Trans(0,0,l_{i-1}) Ry(theta_y) Rx(theta_x), and for every link axis and
  * obstacle core segment the closest points' parameters (Ericson 5.1.9) and the axis to obstacle
- * surface distance (inf for padding). */
+ * surface distance (inf for padding, whose parameters are 0: padding is never the nearest). */
 static void frames_one(const double *q, const double *len, const double *base_r, const double *base_p,
                        Py_ssize_t n, double *rot, double *org, double *ee) {
     double parent[9], p[3];
@@ -161,6 +161,12 @@ static void segment_gaps_one(const double *rot, const double *org, const double 
         const double d1[3] = {r[2] * len[i], r[5] * len[i], r[8] * len[i]};
         const double a = len[i] * len[i];
         for (Py_ssize_t j = 0; j < m; j++) {
+            const Py_ssize_t k = i * m + j;
+            if (!valid[j]) { /* padding: never the nearest, so its closest points are never read */
+                s_out[k] = t_out[k] = 0.0;
+                dist[k] = INFINITY;
+                continue;
+            }
             const double *p2 = starts + 3 * j, *d2 = dirs + 3 * j;
             const double w[3] = {p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]};
             const double e = d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2];
@@ -174,10 +180,9 @@ static void segment_gaps_one(const double *rot, const double *org, const double 
             s = clamp01((b * t - c) / a);
             const double g[3] = {w[0] + s * d1[0] - t * d2[0], w[1] + s * d1[1] - t * d2[1],
                                  w[2] + s * d1[2] - t * d2[2]};
-            const Py_ssize_t k = i * m + j;
             s_out[k] = s;
             t_out[k] = t;
-            dist[k] = valid[j] ? sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]) - radii[j] : INFINITY;
+            dist[k] = sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]) - radii[j];
         }
     }
 }

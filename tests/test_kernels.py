@@ -63,9 +63,13 @@ def test_compiled_geometry_and_readings_equal_the_numpy_reference(arms, numpy_re
     ref_pose = core.geometry(angles, constants, obstacles)
     for name in ("rotations", "origins", "end_effector", "axis_distance"):
         np.testing.assert_allclose(getattr(fast_pose, name), getattr(ref_pose, name), atol=1e-9, err_msg=name)
-    # Closest-point parameters are unique except for parallel pairs (the straight arm 0).
+    # Closest-point parameters are unique except for parallel pairs (the straight arm 0); the
+    # kernel leaves them 0 for padding obstacles, which are never the nearest.
+    real = np.broadcast_to(obstacles.valid[:, None, :], fast_pose.axis_parameter.shape)[1:]
     for name in ("axis_parameter", "core_parameter"):
-        np.testing.assert_allclose(getattr(fast_pose, name)[1:], getattr(ref_pose, name)[1:], atol=1e-7)
+        fast_values, ref_values = getattr(fast_pose, name)[1:], getattr(ref_pose, name)[1:]
+        np.testing.assert_allclose(fast_values[real], ref_values[real], atol=1e-7)
+        assert not fast_values[~real].any()
     assert fast.proximity[0].any() and not fast.proximity.all(), "the batch must exercise both sensor states"
     np.testing.assert_array_equal(fast.proximity, ref.proximity)
     for name in ("distance", "obstacle_distance", "clearance"):
