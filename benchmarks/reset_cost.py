@@ -3,17 +3,22 @@
 A reset into the world built last time (same arm, same obstacles) restores PyBullet's
 snapshot of it; a new world is built from scratch, and envs made with a ``render_mode``
 also give it visual shapes. This prints ms per reset for each case, interleaved over
-seeds ``0 … resets − 1`` (the start-pose and goal sampling included).
+seeds ``0 … resets − 1`` (the start-pose and goal sampling included), and then the sampling
+alone: episodes drawn one by one (``Scenario.sample``) and in lockstep for many arms at once
+(``Scenario.sample_many``, as the batched kinematic env resets them).
 
-Run: ``python -m benchmarks.reset_cost`` (≈ 10 s).
+Run: ``python -m benchmarks.reset_cost`` (≈ 15 s).
 """
 
 from __future__ import annotations
 
 import argparse
 
+import numpy as np
+
 import mdc_env
 from benchmarks._timing import interleaved, per_unit, print_machine
+from mdc_env.scenarios import make_scenario
 
 SCENARIOS = ("paper_reach", "paper_two_bars", "random_reach", "random_obstacles")
 
@@ -29,6 +34,25 @@ def reset_case(scenario: str, resets: int, render_mode: str | None = None, rebui
                     env._sim._built = None  # forget the last world: build from scratch
                 env.reset(seed=seed)
             return resets
+
+        return per_unit(work)
+
+    return run
+
+
+def sampling_case(scenario: str, arms: int, together: bool):
+    """ms per episode drawn from ``arms`` generators, one by one or in lockstep."""
+    scene = make_scenario(scenario)
+    rngs = [np.random.default_rng(seed) for seed in range(arms)]
+
+    def run() -> float:
+        def work() -> int:
+            if together:
+                scene.sample_many(rngs)
+            else:
+                for rng in rngs:
+                    scene.sample(rng)
+            return arms
 
         return per_unit(work)
 
@@ -55,6 +79,17 @@ def main() -> None:
         )
         env, rebuilt, visual = (figures[k] * 1e3 for k in ("env", "rebuilt", "visual"))
         print(f"| {scenario} | {env:.2f} | {rebuilt:.2f} | {visual:.2f} |")
+    arms = 256
+    print(f"\nms per sampled episode, {arms} generators, median of {args.rounds} interleaved rounds")
+    print("| scenario | one by one | in lockstep | lockstep ÷ one by one |")
+    print("|---|---|---|---|")
+    for scenario in ("random_reach", "random_obstacles", "blocking_bars"):
+        figures = interleaved(
+            {"one": sampling_case(scenario, arms, False), "lockstep": sampling_case(scenario, arms, True)},
+            rounds=args.rounds,
+        )
+        one, lockstep = (figures[k] * 1e3 for k in ("one", "lockstep"))
+        print(f"| {scenario} | {one:.3f} | {lockstep:.3f} | {lockstep / one:.2f}× |")
 
 
 if __name__ == "__main__":
