@@ -74,16 +74,20 @@ def env_case(physics_dt: float, actions, block: int | None = None):
 
     def run() -> float:
         env.reset(seed=0)
-        step = env.step
-
-        def work() -> int:
-            for act in actions:
-                step(act)
-            return len(actions)
-
-        return per_unit(work)
+        return _seconds_per_step(env.step, actions)
 
     return run
+
+
+def _seconds_per_step(step, actions) -> float:
+    """Seconds per call of ``step`` over ``actions``."""
+
+    def work() -> int:
+        for act in actions:
+            step(act)
+        return len(actions)
+
+    return per_unit(work)
 
 
 def bare_case(physics_dt: float, actions, block: int | None = None):
@@ -155,14 +159,19 @@ def bare_case(physics_dt: float, actions, block: int | None = None):
                         pybullet.getContactPoints(bodyA=arm_id, physicsClientId=cid)
                 state["torque"] = torque
                 pybullet.getJointStates(arm_id, joints, physicsClientId=cid)
-                pybullet.getLinkStates(arm_id, links, physicsClientId=cid)
-                for body in obstacles:
-                    pybullet.getClosestPoints(arm_id, body, sensor_range, physicsClientId=cid)
+                _link_and_proximity_queries(cid, arm_id, links, obstacles, sensor_range)
             return len(velocities)
 
         return per_unit(work)
 
     return run
+
+
+def _link_and_proximity_queries(cid: int, arm_id: int, links: list[int], obstacles, sensor_range: float) -> None:
+    """The bare loop's per-step link-state read and one closest-points query per obstacle."""
+    pybullet.getLinkStates(arm_id, links, physicsClientId=cid)
+    for body in obstacles:
+        pybullet.getClosestPoints(arm_id, body, sensor_range, physicsClientId=cid)
 
 
 def own_work_case(actions):
@@ -175,14 +184,7 @@ def own_work_case(actions):
     env._sim.step = lambda *args, **kwargs: None  # a measurement device: the world stands still
 
     def run() -> float:
-        step = env.step
-
-        def work() -> int:
-            for act in actions:
-                step(act)
-            return len(actions)
-
-        return per_unit(work)
+        return _seconds_per_step(env.step, actions)
 
     return run
 
@@ -202,9 +204,7 @@ def bare_queries_case(actions):
 
         def work() -> int:
             for _ in actions:
-                pybullet.getLinkStates(arm_id, links, physicsClientId=cid)
-                for body in obstacles:
-                    pybullet.getClosestPoints(arm_id, body, sensor_range, physicsClientId=cid)
+                _link_and_proximity_queries(cid, arm_id, links, obstacles, sensor_range)
             return len(actions)
 
         return per_unit(work)
