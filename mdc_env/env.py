@@ -109,7 +109,8 @@ class ModularArmEnv(ParallelEnv):
     ``progress = w_progress · (d_prev − d)`` (m of distance closed), ``success =
     w_success · is_success``, ``collision = −w_collision · contacts``, ``action =
     −w_action · mean(a²)``. Weights: :data:`DEFAULT_REWARD_WEIGHTS`, overridable by
-    ``reward_weights``.
+    ``reward_weights`` (read at every reset: changing ``env.reward_weights`` or
+    ``env.success_tolerance`` takes effect from the next episode).
 
     ## Starting State
 
@@ -508,7 +509,7 @@ class ModularArmEnv(ParallelEnv):
             "end_effector": r.end_effector[0].copy(),
             "goal": self._goal[0].copy(),
             "distance": distance,
-            "is_success": distance <= self.success_tolerance,
+            "is_success": distance <= self._workspace.success_tolerance,  # the tolerance the reward used
             "collisions": sum(r.contacts[0].tolist()),  # a Python sum of 6 ints: cheaper than numpy's
             "min_clearance": r.clearance.item(),
             "time": self.time,

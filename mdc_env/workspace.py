@@ -67,6 +67,8 @@ class Workspace:
 
     @staticmethod
     def _new_readings(b: int, n: int) -> Readings:
+        """One set of output buffers (its angles, velocities and contacts are replaced by the
+        caller's arrays at every read)."""
         empty = np.empty
         return Readings(
             angles=empty((b, n, 2)),

@@ -244,3 +244,15 @@ def test_state_is_the_global_state(make_env):
     n = env.arm.num_modules
     np.testing.assert_allclose(state[4 * n : 4 * n + 3], [-0.6, 0, 0], atol=1e-6)
     np.testing.assert_allclose(state[4 * n + 3 : 4 * n + 6], [0.3, 0.3, 0.35], atol=1e-6)
+
+
+def test_reward_weights_changed_mid_episode_apply_from_the_next_reset(make_env):
+    env = make_env(scenario="paper_reach")
+    env.reset(seed=0)
+    push = {agent: np.ones(2, dtype=np.float32) for agent in env.possible_agents}
+    env.reward_weights = {**env.reward_weights, "action": 1.0}
+    infos = env.step(push)[4]
+    assert infos["module_0"]["reward_terms"]["action"] == pytest.approx(-0.01)  # the episode's weights
+    env.reset(seed=0)
+    infos = env.step(push)[4]
+    assert infos["module_0"]["reward_terms"]["action"] == pytest.approx(-1.0)
