@@ -389,8 +389,12 @@ def _empty_geometry(b: int, n: int, m: int) -> Geometry:
 
 def _geometry_inputs(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles) -> tuple:
     """The compiled ``geometry``/``read`` kernels' first eight arguments, in their order."""
+    return (angles, *_geometry_constants(constants, obstacles))
+
+
+def _geometry_constants(constants: ArmConstants, obstacles: BatchObstacles) -> tuple:
+    """The ``geometry``/``read`` kernels' arguments after the angles: the arm's and obstacles' constants."""
     return (
-        angles,
         constants.lengths,
         constants.base_rotation,
         constants.base_position,
@@ -399,6 +403,11 @@ def _geometry_inputs(angles: np.ndarray, constants: ArmConstants, obstacles: Bat
         obstacles.radii,
         obstacles.valid,
     )
+
+
+def _sense_constants(constants: ArmConstants) -> tuple:
+    """The ``sense``/``read`` kernels' arm constants: link radii, sensor ranges, joint limits, saturation tolerance."""
+    return (constants.radii, constants.sensor_range, constants.joint_limit, _SATURATION_TOLERANCE)
 
 
 def _geometry_outputs(pose: Geometry) -> tuple:
@@ -502,7 +511,7 @@ def read(
     obstacle_distance = np.empty((b, n))
     saturated = np.empty(b, dtype=np.int64)
     sensors = (distance, proximity, obstacle_point, obstacle_distance, clearance, saturated)
-    arm = (constants.radii, constants.sensor_range, constants.joint_limit, _SATURATION_TOLERANCE)
+    arm = _sense_constants(constants)
     if pose is None:  # geometry and sensing in one kernel call
         pose = _empty_geometry(b, n, obstacles.count)
         inputs = _geometry_inputs(angles, constants, obstacles)
@@ -590,17 +599,31 @@ def observation_matrix(
     compiled = kernels.compiled
     if compiled is None:
         return _observation_matrix_numpy(readings, goal, healthy, constants)
-    r = readings
-    obs = np.empty((r.angles.shape[0], constants.num_modules, OBS_DIM), dtype=np.float32)
-    arrays = [r.rotations, r.origins, r.end_effector, goal, r.angles, r.velocities, r.proximity]
-    arrays += [r.obstacle_point, r.obstacle_distance, healthy]
+    obs = np.empty((readings.angles.shape[0], constants.num_modules, OBS_DIM), dtype=np.float32)
+    arrays = _observation_inputs(readings, goal, healthy)
     try:  # readings made by read() are laid out as the kernel takes them
         compiled.observations(*arrays, constants.observation_constants, obs)
     except TypeError:  # other layouts or dtypes (views, lists, custom backends): converted first
         dtypes = (float,) * 6 + (bool, float, float, bool)
-        arrays = [np.ascontiguousarray(a, dtype=t) for a, t in zip(arrays, dtypes, strict=True)]
+        arrays = tuple(np.ascontiguousarray(a, dtype=t) for a, t in zip(arrays, dtypes, strict=True))
         compiled.observations(*arrays, constants.observation_constants, obs)
     return obs
+
+
+def _observation_inputs(r: Readings, goal: np.ndarray, healthy: np.ndarray) -> tuple:
+    """The ``observations`` kernel's first ten arguments, in its order."""
+    return (
+        r.rotations,
+        r.origins,
+        r.end_effector,
+        goal,
+        r.angles,
+        r.velocities,
+        r.proximity,
+        r.obstacle_point,
+        r.obstacle_distance,
+        healthy,
+    )
 
 
 def _observation_matrix_numpy(
@@ -669,16 +692,17 @@ def reward_matrix(
         readings.distance,
         np.ascontiguousarray(readings.contacts, dtype=np.int64),
         np.ascontiguousarray(command, dtype=float),
-        float(weights["progress"]),
-        float(weights["success"]),
-        float(weights["collision"]),
-        float(weights["action"]),
-        float(success_tolerance),
+        *_reward_constants(weights, success_tolerance),
         matrix,
         reward,
         success,
     )
     return matrix, reward, success
+
+
+def _reward_constants(weights: Mapping[str, float], success_tolerance: float) -> tuple[float, ...]:
+    """The ``reward`` kernel's scalar arguments: the weights in :data:`REWARD_TERMS` order, the tolerance (m)."""
+    return (*(float(weights[name]) for name in REWARD_TERMS), float(success_tolerance))
 
 
 def _reward_terms_numpy(

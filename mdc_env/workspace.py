@@ -46,24 +46,21 @@ class Workspace:
         self.reward_weights, self.success_tolerance = dict(reward_weights), float(success_tolerance)
         self.control_dt = float(control_dt)
         b, n, m = self.goal.shape[0], constants.num_modules, obstacles.count
-        c, o = constants, obstacles
+        c = constants
         # The link-obstacle geometry is scratch: readings do not keep it.
         scratch = np.empty((3, b, n, m))
         self._readings = [self._new_readings(b, n) for _ in range(2)]
         self._next = 0
-        # read(angles, <these>): geometry inputs after the angles, goal, sensing constants, outputs.
-        inputs = (c.lengths, c.base_rotation, c.base_position, o.starts, o.directions, o.radii, o.valid, self.goal)
-        inputs += (c.radii, c.sensor_range, c.joint_limit, core._SATURATION_TOLERANCE)
+        # read(angles, <these>): geometry constants, goal, sensing constants, outputs.
+        inputs = (*core._geometry_constants(c, obstacles), self.goal, *core._sense_constants(c))
         self._read_arguments = [
             (*inputs, r.rotations, r.origins, r.end_effector, *scratch)
             + (r.distance, r.proximity, r.obstacle_point, r.obstacle_distance, r.clearance, r.saturated_joints)
             for r in self._readings
         ]
-        w = self.reward_weights
-        self._reward_constants = tuple(float(w[name]) for name in core.REWARD_TERMS) + (self.success_tolerance,)
+        self._reward_constants = core._reward_constants(self.reward_weights, self.success_tolerance)
         self._reward_outputs = (np.empty((b, 4)), np.empty(b), np.empty(b, dtype=bool))
         self._limits = (c.joint_limit, c.max_velocity, c.max_acceleration, self.control_dt)
-        self._observation_shape = (b, n, core.OBS_DIM)
 
     @staticmethod
     def _new_readings(b: int, n: int) -> Readings:
@@ -124,45 +121,18 @@ class Workspace:
         q, qd = readings.angles.reshape(target.shape), readings.velocities.reshape(target.shape)
         return limit_velocity(target, q, qd, *self._limits, healthy)
 
-    def observations(self, readings: Readings, healthy: np.ndarray) -> np.ndarray:
-        """:func:`core.observation_matrix` with ``healthy`` ``(B, N)`` (``(B, N, OBS_DIM)`` float32, a new array)."""
-        compiled = kernels.compiled
-        if compiled is not None:
-            out = np.empty(self._observation_shape, dtype=np.float32)
-            try:
-                compiled.observations(*self._observation_inputs(readings, healthy), out)
-                return out
-            except TypeError:  # readings not laid out as the kernel takes them: the general path
-                pass
-        return core.observation_matrix(readings, self.goal, healthy, self.constants)
-
     def observation_dict(self, readings: Readings, healthy: np.ndarray, agents: list[str]) -> dict[str, np.ndarray]:
         """One arm's observations as ``{agent: (OBS_DIM,) float32 array}``, agent ``i`` module ``i``:
         new arrays, each its own, which one kernel call builds."""
         compiled = kernels.compiled
         if compiled is not None:
             try:
-                return compiled.observations(*self._observation_inputs(readings, healthy), agents)
+                inputs = core._observation_inputs(readings, self.goal, healthy)
+                return compiled.observations(*inputs, self.constants.observation_constants, agents)
             except TypeError:  # readings not laid out as the kernel takes them: the general path
                 pass
         matrix = core.observation_matrix(readings, self.goal, healthy, self.constants)[0]
         return {agent: row.copy() for agent, row in zip(agents, matrix, strict=True)}
-
-    def _observation_inputs(self, r: Readings, healthy: np.ndarray) -> tuple:
-        """The observation kernel's arguments but its output, in its order."""
-        return (
-            r.rotations,
-            r.origins,
-            r.end_effector,
-            self.goal,
-            r.angles,
-            r.velocities,
-            r.proximity,
-            r.obstacle_point,
-            r.obstacle_distance,
-            healthy,
-            self.constants.observation_constants,
-        )
 
     def reward(
         self, previous: Readings, readings: Readings, command: np.ndarray

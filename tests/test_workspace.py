@@ -87,9 +87,10 @@ def test_workspace_results_equal_the_core_functions_bitwise(arms, kernel_mode):
     )
     np.testing.assert_array_equal(workspace.limit_velocity(command, readings, healthy), expected_v)
 
-    np.testing.assert_array_equal(
-        workspace.observations(readings, healthy), core.observation_matrix(readings, goal, healthy, constants)
-    )
+    if arms == 1:  # the observation dict is one arm's (a batch of them is the core function's)
+        matrix = core.observation_matrix(readings, goal, healthy, constants)[0]
+        observations = workspace.observation_dict(readings, healthy, [f"module_{i}" for i in range(6)])
+        np.testing.assert_array_equal(np.stack(list(observations.values())), matrix)
     got = workspace.reward(previous, readings, command)
     expected = core.reward_matrix(previous.distance, readings, command, WEIGHTS, 0.02)
     for a, b in zip(got, expected, strict=True):
@@ -157,11 +158,11 @@ def test_observation_dict_rejects_a_batch_or_a_wrong_agent_count():
         pytest.skip("compiled kernels not built")
     rng, constants, obstacles, goal, workspace = _setup(2)
     readings = workspace.read(*_state(rng, 2))
-    inputs = workspace._observation_inputs(readings, np.ones((2, 6), dtype=bool))
+    inputs = (*core._observation_inputs(readings, goal, np.ones((2, 6), dtype=bool)), constants.observation_constants)
     with pytest.raises(ValueError, match="one arm"):
         kernels.compiled.observations(*inputs, [f"module_{i}" for i in range(6)])
     rng, constants, obstacles, goal, workspace = _setup(1)
     readings = workspace.read(*_state(rng, 1))
-    inputs = workspace._observation_inputs(readings, np.ones((1, 6), dtype=bool))
+    inputs = (*core._observation_inputs(readings, goal, np.ones((1, 6), dtype=bool)), constants.observation_constants)
     with pytest.raises(ValueError, match="one agent per module"):
         kernels.compiled.observations(*inputs, ["module_0"])
