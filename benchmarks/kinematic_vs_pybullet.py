@@ -25,7 +25,10 @@ from mdc_env.vector import BatchedArmEnv
 
 
 def single_case(scenario: str, backend: str, steps: int):
-    env = mdc_env.parallel_env(scenario=scenario, backend=backend, max_cycles=10**9, terminate_on_success=False)
+    # At 0.1 s for every scenario, the period every figure in docs/performance.md was measured at.
+    env = mdc_env.parallel_env(
+        scenario=scenario, backend=backend, max_cycles=10**9, terminate_on_success=False, control_dt=0.1
+    )
     n = env.arm.num_modules
     rng = np.random.default_rng(0)
     actions = [{a: rng.uniform(-1, 1, 2) for a in env.possible_agents} for _ in range(steps)]
@@ -45,7 +48,7 @@ def single_case(scenario: str, backend: str, steps: int):
 
 
 def batch_case(scenario: str, batch: int, steps: int):
-    env = BatchedArmEnv(batch, scenario, seed=0)
+    env = BatchedArmEnv(batch, scenario, seed=0, control_dt=0.1)
     env.reset()
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (steps, batch, env.num_modules, 2))

@@ -458,7 +458,11 @@ def run_episode(
     stats.policies[policy] = stats.policies.get(policy, 0) + 1
     where = f"episode {index} ({scenario}, {len(modules)} modules, {policy})"
     terminate = bool(rng.random() < 0.5)
-    env = ModularArmEnv(scenario, modules=modules, max_cycles=steps, terminate_on_success=terminate, backend=backend)
+    # At 0.1 s, every scenario alike: the soak's published figures were measured at that period (the
+    # obstacle scenarios now default to 0.05 s).
+    env = ModularArmEnv(
+        scenario, modules=modules, max_cycles=steps, terminate_on_success=terminate, backend=backend, control_dt=0.1
+    )
     try:
         sampled = env.scenario.sample(rng)
         options = {

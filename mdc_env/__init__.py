@@ -40,8 +40,9 @@ __all__ = [
     "uniform_arm",
 ]
 
-#: Steps before the Gymnasium TimeLimit truncates (the default scenario's ``max_cycles``).
-GYM_MAX_EPISODE_STEPS = 300
+#: Steps before the Gymnasium TimeLimit truncates: an upper bound (30 s at the obstacle scenarios'
+#: 0.05 s); every built-in scenario's own episode length (``max_time_s``) truncates it first.
+GYM_MAX_EPISODE_STEPS = 600
 
 
 def env(**kwargs: Any):

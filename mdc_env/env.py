@@ -123,7 +123,9 @@ class ModularArmEnv(ParallelEnv):
     ## Episode End
 
     Termination when the end effector is within ``success_tolerance`` of the goal
-    (if ``terminate_on_success``); truncation after ``max_cycles`` steps.
+    (if ``terminate_on_success``); truncation after ``max_cycles`` steps, which is the
+    scenario's episode length in seconds (``max_time_s``) over ``control_dt`` unless
+    ``max_cycles`` is given.
 
     ## Info
 
@@ -144,11 +146,13 @@ class ModularArmEnv(ParallelEnv):
     ``modules``                  scenario's       exact module specs, base → end effector
     ``goal``/``obstacles``       scenario's       fixed goal (m) / obstacle list
     ``failures``                 scenario's       ``[(module_index, time_s), …]``
-    ``max_cycles``               scenario's       steps before truncation
+    ``max_cycles``               from time        steps before truncation (overrides ``max_time_s``)
+    ``max_time_s``               scenario's       episode length (s): 20 s ``random_reach``, 30 s others
     ``success_tolerance``        0.01 m           success distance
     ``terminate_on_success``     ``True``         end the episode on success
     ``reward_weights``           see Rewards      dict overriding some weights
-    ``control_dt``               0.1 s            one step of the env
+    ``control_dt``               scenario's       one step of the env (s): 0.05 s on the obstacle
+                                                  scenarios, 0.1 s elsewhere
     ``physics_dt``               0.01 s           PyBullet time step
     ``solver_iterations``        50               PyBullet solver iterations
     ``render_mode``              ``None``         ``"rgb_array"`` or ``"human"`` (GUI)
@@ -179,10 +183,11 @@ class ModularArmEnv(ParallelEnv):
         obstacles: tuple[Obstacle, ...] | None = None,
         failures: tuple[tuple[int, float], ...] | None = None,
         max_cycles: int | None = None,
+        max_time_s: float | None = None,
         success_tolerance: float | None = None,
         terminate_on_success: bool = True,
         reward_weights: Mapping[str, float] | None = None,
-        control_dt: float = 0.1,
+        control_dt: float | None = None,
         physics_dt: float = 0.01,
         solver_iterations: int = 50,
         render_mode: str | None = None,
@@ -197,6 +202,7 @@ class ModularArmEnv(ParallelEnv):
             obstacles=obstacles,
             failures=failures,
             max_cycles=max_cycles,
+            max_time_s=max_time_s,
             success_tolerance=success_tolerance,
         )
         if isinstance(scenario, Scenario):
@@ -207,6 +213,8 @@ class ModularArmEnv(ParallelEnv):
             self.scenario = make_scenario(scenario, **overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        if control_dt is None:
+            control_dt = self.scenario.control_dt
         for name, value in (("control_dt", control_dt), ("physics_dt", physics_dt)):
             if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0 < value < math.inf:
                 raise ValueError(f"{name} must be a positive time in seconds, got {value!r}")
@@ -226,7 +234,7 @@ class ModularArmEnv(ParallelEnv):
         self.render_size = (int(render_size[0]), int(render_size[1]))
         self.terminate_on_success = bool(terminate_on_success)
         self.reward_weights = self._check_weights(reward_weights)
-        self.max_cycles = self.scenario.max_cycles
+        self.max_cycles = self.scenario.episode_cycles(float(control_dt))
         self.success_tolerance = self.scenario.success_tolerance
         self.backend_name = backend
         self._sim = make_backend(

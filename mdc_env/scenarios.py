@@ -45,6 +45,9 @@ __all__ = [
     "validate_goal",
     "validate_joint_angles",
     "PAPER_FAILURE_TIME",
+    "OBSTACLE_CONTROL_DT",
+    "blocking_bar_margins",
+    "stopping_distances",
 ]
 
 #: Time (s) at which ``paper_link_failure`` fails the module nearest the end effector.
@@ -83,16 +86,26 @@ class Scenario:
     description: str
     arm: ArmSpec
     sampler: Sampler | None = field(default=None, repr=False)
-    max_cycles: int = 300
+    max_time_s: float = 30.0  # episode length (s); the env turns it into steps of its control period
     success_tolerance: float = 0.01  # m
     goal: np.ndarray | None = None  # fixed goal override (world m)
     obstacles: tuple[Obstacle, ...] | None = None  # fixed obstacle override
     failures: tuple[Failure, ...] = ()
     batch_sampler: BatchSampler | None = field(default=None, repr=False)
+    control_dt: float = 0.1  # default control period (s) of envs running this scenario
+    max_cycles: int | None = None  # explicit episode length in steps; None: derived from max_time_s
 
     def __post_init__(self) -> None:
         if self.sampler is None and self.batch_sampler is None:
             raise ValueError(f"scenario {self.name!r} needs a sampler or a batch_sampler")
+
+    def episode_cycles(self, control_dt: float | None = None) -> int:
+        """Steps before truncation at ``control_dt`` (s; default the scenario's): ``max_cycles`` if set,
+        else ``max_time_s`` rounded to whole steps, so the same task lasts the same time at any rate."""
+        if self.max_cycles is not None:
+            return self.max_cycles
+        dt = self.control_dt if control_dt is None else control_dt
+        return max(1, round(self.max_time_s / dt))
 
     def sample(self, rng: np.random.Generator) -> Episode:
         return self.sample_many([rng])[0]
@@ -208,13 +221,36 @@ def _bend(n: int, params: np.ndarray) -> np.ndarray:
 
 @functools.lru_cache(maxsize=64)
 def _uniform_bend_angles(arm: ArmSpec, target_xyz: tuple[float, float, float]) -> tuple[float, float]:
-    """``(α, β)`` (rad) of :func:`_uniform_bend_pose`."""
+    """``(α, β)`` (rad, each within its module's joint range) of :func:`_uniform_bend_pose`.
+
+    Newton's method from a straight pose towards the target finds the least bent pose of most arms;
+    where it fails or lands outside the joint range, a scan of the bend ``β`` does: the base joint
+    only turns the bent arm, so ``β`` must give the target's distance from the base and ``α`` then
+    points the arm at it. Raises ``ValueError`` saying why when no such pose exists.
+    """
     target = np.array(target_xyz)
-    n = arm.num_modules
+    solved = _bend_by_newton(arm, target)
+    if solved is None or not _bend_within_limits(arm, solved):
+        solved = _bend_by_scan(arm, target)
+    return solved
+
+
+def _bend_end_effector(arm: ArmSpec, alpha: float, beta: float) -> np.ndarray:
+    return forward_kinematics(
+        _bend(arm.num_modules, np.array([alpha, beta])), arm.lengths, arm.base_rotation, np.array(arm.base_position)
+    )[2]
+
+
+def _bend_within_limits(arm: ArmSpec, params: tuple[float, float]) -> bool:
+    limits = arm.column("joint_limit")
+    return abs(params[0]) <= limits[0] and (arm.num_modules == 1 or abs(params[1]) <= limits[1:].min())
+
+
+def _bend_by_newton(arm: ArmSpec, target: np.ndarray) -> tuple[float, float] | None:
+    """Newton's method on the x-z residual, angles wrapped into (−π, π]; ``None`` if it does not converge."""
 
     def residual(params: np.ndarray) -> np.ndarray:
-        ee = forward_kinematics(_bend(n, params), arm.lengths, arm.base_rotation, np.array(arm.base_position))[2]
-        return (ee - target)[[0, 2]]
+        return (_bend_end_effector(arm, params[0], params[1]) - target)[[0, 2]]
 
     params = np.array([math.atan2(target[0], target[2]), 0.01])
     for _ in range(100):
@@ -227,9 +263,52 @@ def _uniform_bend_angles(arm: ArmSpec, target_xyz: tuple[float, float, float]) -
             step[k] = 1e-7
             jac[:, k] = (residual(params + step) - r) / 1e-7
         params = params - np.linalg.lstsq(jac, r, rcond=None)[0]
-    if np.linalg.norm(residual(params)) > 1e-9:
-        raise ValueError(f"no uniformly bent pose of this arm puts the end effector at {target.tolist()} m")
-    return float(params[0]), float(params[1])
+    if not np.all(np.isfinite(params)) or np.linalg.norm(residual(params)) > 1e-9:
+        return None
+    return _wrap_to_pi(float(params[0])), _wrap_to_pi(float(params[1]))
+
+
+def _wrap_to_pi(angle: float) -> float:
+    """The same joint angle in (−π, π] (Newton may wander whole turns away)."""
+    wrapped = math.remainder(angle, 2 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def _bend_by_scan(arm: ArmSpec, target: np.ndarray) -> tuple[float, float]:
+    """The least bent ``(α, β)`` found by bracketing ``|EE(0, β) − base| = |target − base|`` on a grid of ``β``."""
+    base = np.array(arm.base_position)
+    local = arm.base_rotation.T @ (target - base)
+    distance = float(np.linalg.norm(local))
+    if abs(local[1]) > 1e-9 * max(1.0, distance):
+        raise ValueError(f"no uniformly bent pose reaches {target.tolist()} m: it is not in the base's x-z plane")
+    limits = arm.column("joint_limit")
+    beta_limit = float(limits[1:].min()) if arm.num_modules > 1 else 0.0
+    grid = np.linspace(-beta_limit, beta_limit, 2001)
+
+    def excess(beta: float) -> float:
+        return float(np.linalg.norm(_bend_end_effector(arm, 0.0, beta) - base)) - distance
+
+    values = np.array([excess(b) for b in grid])
+    roots = []
+    for k in np.flatnonzero(np.sign(values[:-1]) != np.sign(values[1:])):
+        lo, hi = float(grid[k]), float(grid[k + 1])
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if np.sign(excess(mid)) == np.sign(values[k]):
+                lo = mid
+            else:
+                hi = mid
+        roots.append(0.5 * (lo + hi))
+    for beta in sorted(roots, key=abs):
+        tip = arm.base_rotation.T @ (_bend_end_effector(arm, 0.0, beta) - base)
+        alpha = _wrap_to_pi(math.atan2(local[0], local[2]) - math.atan2(tip[0], tip[2]))
+        if abs(alpha) <= limits[0] and np.linalg.norm(_bend_end_effector(arm, alpha, beta) - target) < 1e-9:
+            return alpha, beta
+    raise ValueError(
+        f"no uniformly bent pose of this arm puts the end effector at {target.tolist()} m "
+        f"(it is {distance:.3f} m from the base; the arm reaches {arm.reach:.3f} m, within joint limits "
+        f"±{math.degrees(limits[0]):.0f}° and ±{math.degrees(beta_limit):.0f}°)"
+    )
 
 
 def _random_pose(rng: np.random.Generator, arm: ArmSpec, spread: float = math.pi / 3) -> np.ndarray:
@@ -320,10 +399,16 @@ def random_obstacle(rng: np.random.Generator, arm: ArmSpec) -> Obstacle:
 
 
 def _clear_of_arms_and_goals(
-    arm: ArmSpec, origins: np.ndarray, tips: np.ndarray, goals: np.ndarray, obstacles: Sequence[Obstacle]
+    arm: ArmSpec,
+    origins: np.ndarray,
+    tips: np.ndarray,
+    goals: np.ndarray,
+    obstacles: Sequence[Obstacle],
+    link_margins: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``(P,)``: whether obstacle ``p`` stays a sensor range off every link axis of arm pose ``p``
-    (``origins``/``tips`` ``(P, N, 3)``) and 50 mm off its goal (``goals`` ``(P, 3)``).
+    """``(P,)``: whether obstacle ``p``'s surface stays more than ``link_margins`` (``(N,)`` m, default
+    the sensor ranges) off every link axis of arm pose ``p`` (``origins``/``tips`` ``(P, N, 3)``)
+    and 50 mm off its goal (``goals`` ``(P, 3)``).
 
     The goal is checked as one more, zero-length, segment, so one distance computation covers
     all; each (segment, obstacle) distance is the one :func:`link_obstacle_geometry` gives.
@@ -334,7 +419,8 @@ def _clear_of_arms_and_goals(
     c1, c2 = closest_points_segments(starts, ends, arrays.starts[:, None, None, :], arrays.ends[:, None, None, :])
     delta = c1 - c2
     gap = np.sqrt(np.einsum("...i,...i->...", delta, delta)) - arrays.radii[:, None, None]
-    margin = np.append(arm.column("sensor_range"), 0.05)[:, None]  # (N + 1, 1)
+    links = arm.column("sensor_range") if link_margins is None else link_margins
+    margin = np.append(links, 0.05)[:, None]  # (N + 1, 1)
     return np.all(gap > margin, axis=(1, 2))
 
 
@@ -360,6 +446,39 @@ def _random_obstacles_sampler(rngs: Sequence[np.random.Generator], arm: ArmSpec)
 #: ``blocking_bars``: minimum start-to-goal distance of the end effector (fraction of the reach).
 BLOCKING_MIN_TRAVEL = 0.35
 
+#: Default control period (s) of the obstacle scenarios (``blocking_bars``, ``random_obstacles``,
+#: ``paper_two_bars``). The proximity shell leaves 35 mm between its edge and a 15 mm casing; links
+#: close on bars at a median 367 mm/s (MDC, first contacts), so at 0.1 s an approach crosses the
+#: whole margin within one control step and the sensor cannot warn before the contact. At 0.05 s
+#: it gets two readings, and braking from full speed (0.2 s) is covered by the stopping distance
+#: the start keeps (:func:`stopping_distances`). Every controller runs these scenarios at this rate.
+OBSTACLE_CONTROL_DT = 0.05
+
+
+def stopping_distances(arm: ArmSpec, control_dt: float) -> np.ndarray:
+    """``(N,)`` m: how far each link's farthest point travels while one joint, running at full speed,
+    is noticed one control step late and then brakes at full deceleration.
+
+    A joint's stopping angle is ``θ_stop = ω·dt + ω²/(2α)`` (``ω``, ``α`` its speed and acceleration
+    limits); its lever on link ``i`` is the arm length from the joint to link ``i``'s tip. Link ``i``'s
+    distance is the largest ``θ_stop · lever`` over the joints at or base-side of it. For the paper's
+    simulation module (40°/s, 200°/s², 100 mm) at 0.05 s: ``θ_stop`` = 0.105 rad, 10.5 mm for the
+    base link to 62.8 mm for the end-effector link (0.1 s: 0.140 rad, 14.0-83.8 mm).
+    """
+    speed = arm.column("max_velocity")
+    stop_angle = speed * control_dt + speed**2 / (2.0 * arm.column("max_acceleration"))
+    tips = np.cumsum(arm.lengths)
+    joints = tips - arm.lengths  # arm length from the base to each module's joint
+    lever = tips[:, None] - joints[None, :]  # (link i, joint j): joint j to link i's tip
+    reach = np.where(np.tril(np.ones((arm.num_modules, arm.num_modules), dtype=bool)), lever * stop_angle, 0.0)
+    return reach.max(axis=1)
+
+
+def blocking_bar_margins(arm: ArmSpec, control_dt: float = OBSTACLE_CONTROL_DT) -> np.ndarray:
+    """``(N,)`` m: how far ``blocking_bars`` keeps every bar's surface from each start link's axis:
+    the sensor range, or the link's radius plus its :func:`stopping_distances`, whichever is larger."""
+    return np.maximum(arm.column("sensor_range"), arm.column("radius") + stopping_distances(arm, control_dt))
+
 
 def _bar_across(rng: np.random.Generator, a: np.ndarray, b: np.ndarray, fraction: float, half_length: float) -> Bar:
     """A paper-radius bar through ``a + fraction·(b − a)``, perpendicular to ``b − a``, random about it."""
@@ -375,10 +494,12 @@ def _blocking_bars_sampler(rngs: Sequence[np.random.Generator], arm: ArmSpec) ->
     """1-2 bars in the arm's way: the first crosses the straight start→goal path of the end effector,
     the second (half the episodes) crosses the straight path from the arm's middle joint to the goal.
 
-    Bars are kept clear of the start arm by the sensor range and of the goal by 50 mm; a
-    sample that cannot be placed is redrawn (all of it: pose, goal and bars).
+    Bars are kept clear of the start arm by :func:`blocking_bar_margins` (so a contact is never
+    forced by the start: an arm that sets off at full speed can still stop) and of the goal by
+    50 mm; a sample that cannot be placed is redrawn (all of it: pose, goal and bars).
     """
     middle = arm.num_modules // 2
+    margins = blocking_bar_margins(arm)
     drawn: list[Drawn | None] = [None] * len(rngs)
     pending = list(range(len(rngs)))
     for _ in range(1000):
@@ -401,9 +522,8 @@ def _blocking_bars_sampler(rngs: Sequence[np.random.Generator], arm: ArmSpec) ->
             ]
             placed.append((j, k, bars))
         pairs = [j for j, _, bars in placed for _ in bars]  # one check per (sample, bar)
-        clear = _clear_of_arms_and_goals(
-            arm, origins[pairs], tips[pairs], goals[pairs], [bar for _, _, bars in placed for bar in bars]
-        ).tolist()
+        bars_drawn = [bar for _, _, bars in placed for bar in bars]
+        clear = _clear_of_arms_and_goals(arm, origins[pairs], tips[pairs], goals[pairs], bars_drawn, margins).tolist()
         for j, k, bars in placed:
             if all(clear[: len(bars)]):
                 drawn[k] = (angles[j].copy(), goals[j], tuple(bars))
@@ -450,30 +570,40 @@ _BASE: dict[str, Callable[[], Scenario]] = {
         _paper_arm(),
         _paper_two_bars_sampler,
     ),
+    "paper_two_bars_clear": lambda: Scenario(
+        "paper_two_bars_clear",
+        "Fig. 5's bars, start and goal from a uniformly bent start pose whose path stays outside every "
+        "sensor shell (the project's paper_two_bars before its start pose was searched for).",
+        _paper_arm(),
+        _paper_two_bars_sampler,
+    ),
     "random_reach": lambda: Scenario(
         "random_reach",
         "Random start pose (|angle| <= 60 deg) and the end effector of another random pose as goal.",
         _paper_arm(),
         batch_sampler=_random_reach_sampler,
-        max_cycles=200,
+        max_time_s=20.0,
     ),
     "random_obstacles": lambda: Scenario(
         "random_obstacles",
         "random_reach with 1-4 random bars and spheres, clear of the start arm (by the sensor range) and the goal.",
         _paper_arm(),
         batch_sampler=_random_obstacles_sampler,
-        max_cycles=300,
+        control_dt=OBSTACLE_CONTROL_DT,
     ),
     "blocking_bars": lambda: Scenario(
         "blocking_bars",
-        "Random start and goal >= 35 % of the reach apart, with 1-2 bars across the straight way to the goal.",
+        "Random start and goal >= 35 % of the reach apart, with 1-2 bars across the straight way to the goal; "
+        "the start arm is clear of every bar by its stopping distance.",
         _paper_arm(),
         batch_sampler=_blocking_bars_sampler,
-        max_cycles=300,
+        control_dt=OBSTACLE_CONTROL_DT,
     ),
 }
 
 SCENARIOS: tuple[str, ...] = tuple(_BASE)
+#: Scenarios whose fixed start pose is solved for the arm: an override without one is rejected at once.
+_ARM_DEPENDENT_STARTS = ("paper_two_bars", "paper_two_bars_clear")
 
 
 def make_scenario(
@@ -486,6 +616,7 @@ def make_scenario(
     obstacles: Iterable[Obstacle] | None = None,
     failures: Iterable[Failure] | None = None,
     max_cycles: int | None = None,
+    max_time_s: float | None = None,
     success_tolerance: float | None = None,
 ) -> Scenario:
     """A named scenario with overrides.
@@ -498,7 +629,8 @@ def make_scenario(
         goal: a fixed goal (world m, shape (3,)).
         obstacles: a fixed list of :class:`Bar`/:class:`Sphere` (``[]`` removes them).
         failures: ``[(module_index, time_s), ...]``.
-        max_cycles: episode length in control steps.
+        max_cycles: episode length in control steps (whatever the control period).
+        max_time_s: episode length in seconds (steps follow from the env's control period).
         success_tolerance: success distance (m).
     """
     if not isinstance(name, str) or name not in _BASE:
@@ -525,6 +657,12 @@ def make_scenario(
         if isinstance(max_cycles, bool) or not isinstance(max_cycles, numbers.Integral) or max_cycles < 1:
             raise ValueError(f"max_cycles must be a positive integer, got {max_cycles!r}")
         changes["max_cycles"] = int(max_cycles)
+    if max_time_s is not None:
+        if max_cycles is not None:
+            raise ValueError("give either max_cycles (steps) or max_time_s (seconds), not both")
+        if isinstance(max_time_s, bool) or not isinstance(max_time_s, numbers.Real) or not 0 < max_time_s < math.inf:
+            raise ValueError(f"max_time_s must be a positive time in seconds, got {max_time_s!r}")
+        changes.update(max_time_s=float(max_time_s), max_cycles=None)
     if success_tolerance is not None:
         if (
             isinstance(success_tolerance, bool)
@@ -533,4 +671,7 @@ def make_scenario(
         ):
             raise ValueError(f"success_tolerance must be a positive distance in metres, got {success_tolerance!r}")
         changes["success_tolerance"] = float(success_tolerance)
-    return replace(scenario, **changes)
+    scenario = replace(scenario, **changes)
+    if name in _ARM_DEPENDENT_STARTS:
+        scenario.sample(np.random.default_rng(0))  # reject an arm that has no start pose now, not at reset
+    return scenario

@@ -72,7 +72,7 @@ class BatchedArmEnv:
         num_arms: ``B``.
         scenario: a name from :data:`mdc_env.SCENARIOS` or a :class:`Scenario`.
         seed: seed of the first :meth:`reset` (``None``: fresh entropy).
-        control_dt: one step (s).
+        control_dt: one step (s); default the scenario's (0.05 s on the obstacle scenarios, else 0.1 s).
         reward_weights: as :class:`ModularArmEnv`.
         terminate_on_success: end an arm's episode when it reaches the goal.
         backend: must be ``"kinematic"`` (accepted so ModularArmEnv keyword dicts can be reused).
@@ -89,7 +89,7 @@ class BatchedArmEnv:
         scenario: str | Scenario = "paper_reach",
         *,
         seed: int | None = None,
-        control_dt: float = 0.1,
+        control_dt: float | None = None,
         reward_weights: Mapping[str, float] | None = None,
         terminate_on_success: bool = True,
         backend: str = "kinematic",
@@ -108,8 +108,8 @@ class BatchedArmEnv:
         self.num_arms = int(num_arms)
         self.arm = self.scenario.arm
         self.num_modules = self.arm.num_modules
-        self.control_dt = float(control_dt)
-        self.max_cycles = self.scenario.max_cycles
+        self.control_dt = float(self.scenario.control_dt if control_dt is None else control_dt)
+        self.max_cycles = self.scenario.episode_cycles(self.control_dt)
         self.success_tolerance = self.scenario.success_tolerance
         self.terminate_on_success = bool(terminate_on_success)
         from mdc_env.env import ModularArmEnv  # the one place reward weights are validated
