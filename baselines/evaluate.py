@@ -2,31 +2,53 @@
 
 ``mdc-eval`` with no arguments runs MDC on ``paper_reach`` (one episode, seed 0), prints a
 result line and writes ``mdc_paper_reach.png``. Episode ``k`` of a run uses reset seed
-``seed + k``, so two policies run with the same ``--seed`` face identical episodes.
+``seed + k``, so two policies run with the same ``--seed`` face identical episodes;
+``--seeds-file`` runs exactly the seeds listed in a JSON file instead.
 
     mdc-eval --policy mdc --scenario random_reach --episodes 100 --json out.json
     mdc-eval --policy dls --scenario blocking_bars --episodes 100 --csv dls.csv
     mdc-eval --policy model.zip --scenario random_reach --episodes 10      # a saved SB3 model
+    mdc-eval --scenario blocking_bars --env-kwargs control_dt=0.05 sensor_range=0.1 --episodes 20
+    mdc-eval --policy planner --scenario random_obstacles --seeds-file docs/obstacles/verified.json
     mdc-eval --plots figs --video run.gif                                   # figures and a GIF
     mdc-eval reproduce --out docs/results                                   # the paper and the benchmark
 
 Policies: ``mdc`` (options ``--avoidance``, ``--broadcast``, ``--tau-ee`` …), ``random``,
-``zero``, ``dls`` (centralized), or a path to a stable-baselines3 ``.zip``. A model whose
-observation space is one module's 18-entry observation is run as a shared decentralized
-policy (every module's own observation fed to it); one whose observation is the global
-``state()`` is run centrally.
+``zero``, ``dls`` (centralized), ``planner`` (``baselines.planner``, ``--planner-time-budget``)
+or a path to a stable-baselines3 ``.zip``. A model whose observation space is one module's
+18-entry observation is run as a shared decentralized policy (every module's own observation
+fed to it); one whose observation is the global ``state()`` is run centrally.
+
+``--env-kwargs KEY=VALUE …`` passes any :class:`~mdc_env.env.ModularArmEnv` argument (values
+are Python literals, else strings), plus module conveniences: any :class:`~mdc_env.arm.ModuleSpec`
+field (``sensor_range=0.1``: every module's) and ``lengths=[0.1, 0.3, …]`` (one link length per
+module; the module count follows).
+
+A policy may define ``episode_info() -> dict`` of flat scalars; they are stored per episode
+(:attr:`EpisodeResult.extra`) and appear as extra columns of the JSON and CSV rows.
+
+JSON and CSV files are replaced atomically. A run that fails or is interrupted writes its JSON
+with ``"complete": false`` and the error (and no CSV), says so on stderr and exits non-zero.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import contextlib
 import csv
+import io
 import json
 import math
+import numbers
+import os
 import sys
+import tempfile
+import traceback
 import zipfile
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from collections import Counter
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -35,23 +57,31 @@ import numpy as np
 from baselines.mdc import AVOIDANCE_MODES, MDCConfig, MDCController
 from baselines.plotting import Trajectory, plot_angles, plot_end_effector, plot_path, plot_summary, write_video
 from baselines.reference import DLSController, RandomPolicy, ZeroPolicy
+from mdc_env.arm import ModuleSpec
 from mdc_env.env import OBS_DIM, ModularArmEnv
-from mdc_env.scenarios import SCENARIOS
+from mdc_env.scenarios import SCENARIOS, make_scenario
 from mdc_env.sim import BACKENDS
 
 __all__ = [
     "EpisodeResult",
     "SB3Policy",
     "aggregate",
+    "env_arguments",
     "format_table",
+    "iter_episodes",
     "load_sb3_model",
     "main",
     "make_policy",
+    "parse_env_kwargs",
+    "read_seeds_file",
     "run_episode",
     "run_episodes",
 ]
 
-POLICY_NAMES = ("mdc", "random", "zero", "dls")
+POLICY_NAMES = ("mdc", "random", "zero", "dls", "planner")
+
+#: Seconds the planner may search per episode unless ``--planner-time-budget`` says otherwise.
+DEFAULT_PLANNER_TIME_BUDGET_S = 5.0
 
 
 # -- policies ------------------------------------------------------------------------------------
@@ -143,8 +173,20 @@ def load_sb3_model(path: str | Path) -> Any:
     raise SystemExit(f"could not load {path} as an SB3 model:\n  " + "\n  ".join(errors))
 
 
-def make_policy(name: str, mdc_config: MDCConfig | None = None) -> Any:
-    """``mdc``/``random``/``zero``/``dls`` or a path to an SB3 ``.zip``."""
+def make_policy(
+    name: str,
+    mdc_config: MDCConfig | None = None,
+    *,
+    torch_threads: int | None = 1,
+    planner_time_budget_s: float = DEFAULT_PLANNER_TIME_BUDGET_S,
+) -> Any:
+    """``mdc``/``random``/``zero``/``dls``/``planner`` or a path to an SB3 ``.zip``.
+
+    A saved model is loaded after ``torch.set_num_threads(torch_threads)`` (``None``: torch's
+    default): one thread is much faster for these small networks on a busy machine (a
+    6-module predict took 5.6 ms with one thread against 87 ms with torch's default on two
+    loaded cores).
+    """
     if name == "mdc":
         return MDCController(mdc_config)
     if name == "random":
@@ -153,9 +195,112 @@ def make_policy(name: str, mdc_config: MDCConfig | None = None) -> Any:
         return ZeroPolicy()
     if name == "dls":
         return DLSController()
+    if name == "planner":
+        return _planner(planner_time_budget_s)
     if name.endswith(".zip") or Path(name).exists():
+        if torch_threads is not None:
+            _set_torch_threads(torch_threads)
         return SB3Policy(load_sb3_model(name), name=Path(name).stem)
     raise SystemExit(f"--policy must be one of {POLICY_NAMES} or a path to a saved SB3 model (.zip), got {name!r}")
+
+
+def _planner(time_budget_s: float) -> Any:
+    """``baselines.planner.PlannerController``, imported only when asked for (it is optional)."""
+    try:
+        from baselines.planner import PlannerController
+    except ModuleNotFoundError as err:
+        if err.name not in ("baselines.planner", "baselines"):
+            raise  # the planner exists but one of its own imports is missing: a real error
+        raise SystemExit("--policy planner needs baselines/planner.py, which this install does not have") from err
+    return PlannerController(time_budget_s=time_budget_s)
+
+
+def _set_torch_threads(count: int) -> None:
+    import torch
+
+    torch.set_num_threads(count)
+
+
+# -- env arguments -----------------------------------------------------------------------------------
+#: ModuleSpec fields an env-kwargs entry may set for every module (``sensor_range=0.1``).
+MODULE_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(ModuleSpec) if f.name != "name")
+
+
+def parse_env_kwargs(items: Sequence[str]) -> dict[str, Any]:
+    """``["control_dt=0.05", "lengths=[0.1, 0.3]"]`` → ``{"control_dt": 0.05, "lengths": [0.1, 0.3]}``.
+
+    Values are Python literals (``ast.literal_eval``), anything else a plain string
+    (``backend=kinematic``). Raises ``ValueError`` for a pair without ``=``, a key that is
+    not a name, or a key given twice.
+    """
+    parsed: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key.isidentifier():
+            raise ValueError(f"expected KEY=VALUE, got {item!r}")
+        if key in parsed:
+            raise ValueError(f"{key} is given twice")
+        parsed[key] = _literal(raw.strip())
+    return parsed
+
+
+def _literal(raw: str) -> Any:
+    try:
+        return ast.literal_eval(raw)
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+        return raw
+
+
+def env_arguments(scenario: str, kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """``ModularArmEnv`` keyword arguments with the module conveniences turned into ``modules``.
+
+    ``<ModuleSpec field>=value`` changes that field of every module and ``lengths=[…]`` sets
+    one link length per module (its length is the module count), starting from the
+    scenario's own modules (so ``paper_long_third_link`` keeps its long link unless told), or
+    from copies of its first module when ``num_modules`` changes the count, as the env does.
+    Everything else passes through for the env to check. Raises ``ValueError``/``TypeError``
+    naming the field.
+    """
+    changes = {key: kwargs[key] for key in MODULE_FIELDS if key in kwargs}
+    passed = {key: value for key, value in kwargs.items() if key not in MODULE_FIELDS and key != "lengths"}
+    if not changes and "lengths" not in kwargs:
+        return passed
+    named = next(iter(changes), "lengths")
+    for key in ("module", "modules"):
+        if key in passed:
+            raise ValueError(f"{key} cannot be combined with {named}")
+    if "length" in changes and "lengths" in kwargs:
+        raise ValueError("give either length (every module) or lengths (one per module), not both")
+    modules = make_scenario(scenario).arm.modules
+    count = _module_count(passed.pop("num_modules", None), kwargs.get("lengths"))
+    if count is not None and count != len(modules):
+        modules = (modules[0],) * count
+    modules = tuple(m.with_changes(**changes) for m in modules)
+    if "lengths" in kwargs:
+        modules = tuple(m.with_changes(length=length) for m, length in zip(modules, kwargs["lengths"], strict=True))
+    passed["modules"] = modules
+    return passed
+
+
+def _module_count(num_modules: Any, lengths: Any) -> int | None:
+    """The module count asked for by ``num_modules`` and/or ``lengths`` (``None``: the scenario's)."""
+    if num_modules is not None and (
+        isinstance(num_modules, bool) or not isinstance(num_modules, numbers.Integral) or num_modules < 1
+    ):
+        raise ValueError(f"num_modules must be a positive integer, got {num_modules!r}")
+    if lengths is None:
+        return num_modules
+    if not isinstance(lengths, (list, tuple)) or not lengths:
+        raise ValueError(f"lengths must be a non-empty list of link lengths in metres, got {lengths!r}")
+    if num_modules is not None and num_modules != len(lengths):
+        raise ValueError(f"lengths has {len(lengths)} entries but num_modules is {num_modules}")
+    return len(lengths)
+
+
+def make_env(scenario: str, env_kwargs: Mapping[str, Any] | None = None, **extra: Any) -> ModularArmEnv:
+    """The env of ``scenario`` with ``env_kwargs`` (conveniences resolved) and ``extra`` arguments."""
+    return ModularArmEnv(scenario, **{**env_arguments(scenario, env_kwargs or {}), **extra})
 
 
 # -- episodes -------------------------------------------------------------------------------------
@@ -168,14 +313,19 @@ class EpisodeResult:
     ``peak_speed_mm_s`` is the end effector's largest displacement in one step over the step time;
     ``goal_reach_fraction`` is the goal's distance from the arm's base over the arm's reach;
     ``contacts`` sums the arm-obstacle contacts of every step and ``contact_steps`` counts
-    steps with any; ``saturations`` sums joints at their range limit over steps;
-    ``failed_modules`` is the count at the end.
+    steps with any; both grow with the control rate, so ``contact_events`` (contacts that
+    start: a step with contact after one without) and ``contact_time_s`` (steps with contact
+    times the control period) are the ones to compare across rates;
+    ``success_without_contact``: reached the goal and touched nothing in the whole episode;
+    ``saturations`` sums joints at their range limit over steps; ``failed_modules`` is the
+    count at the end; ``extra`` holds the policy's ``episode_info()`` (flat scalars).
     """
 
     scenario: str
     policy: str
     seed: int
     success: bool
+    success_without_contact: bool
     time_to_goal_s: float | None
     final_distance_mm: float
     path_length_mm: float
@@ -184,17 +334,42 @@ class EpisodeResult:
     min_clearance_mm: float | None
     contacts: int
     contact_steps: int
+    contact_events: int
+    contact_time_s: float
     saturations: int
     failed_modules: int
     steps: int
     episode_return: float
+    extra: dict[str, Any] = field(default_factory=dict)
     trajectory: Trajectory | None = field(default=None, repr=False)
 
     def row(self) -> dict[str, Any]:
-        """The metrics as a flat dict (no trajectory), for JSON and CSV."""
-        data = asdict(self)
-        data.pop("trajectory")
+        """The metrics as a flat dict (no trajectory; ``extra``'s keys as columns), for JSON and CSV."""
+        data = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("extra", "trajectory")}
+        data.update(self.extra)
         return data
+
+
+#: Names a policy's ``episode_info()`` may not use: they are the metrics' own columns.
+_RESULT_FIELDS = frozenset(f.name for f in fields(EpisodeResult))
+
+
+def _episode_info(policy: Any) -> dict[str, Any]:
+    """The policy's ``episode_info()`` as plain Python scalars (``{}`` if it has none)."""
+    hook = getattr(policy, "episode_info", None)
+    if hook is None:
+        return {}
+    info: dict[str, Any] = {}
+    owner = f"{type(policy).__name__}.episode_info()"
+    for key, value in dict(hook()).items():
+        if not isinstance(key, str) or key in _RESULT_FIELDS:
+            raise ValueError(f"{owner} key {key!r} must be a str that is not a metric name")
+        if isinstance(value, np.generic):
+            value = value.item()
+        if value is not None and not isinstance(value, (bool, int, float, str)):
+            raise TypeError(f"{owner}[{key!r}] must be a flat scalar, got {type(value).__name__}")
+        info[key] = value
+    return info
 
 
 def run_episode(
@@ -217,7 +392,8 @@ def run_episode(
     angles = [env.state()[: 2 * n].reshape(n, 2).astype(float)]
     times = [0.0]
     clearance = float(info["min_clearance"])
-    contacts = contact_steps = saturations = steps = 0
+    contacts = contact_steps = contact_events = saturations = steps = 0
+    touching = False  # the start pose is checked free of obstacles
     total = 0.0
     time_to_goal = 0.0 if info["is_success"] else None
     if frames is not None:
@@ -228,7 +404,9 @@ def run_episode(
         steps += 1
         total += float(rewards[agent])
         contacts += int(info["collisions"])
-        contact_steps += int(info["collisions"] > 0)
+        contact_events += int(info["collisions"] > 0 and not touching)
+        touching = info["collisions"] > 0
+        contact_steps += int(touching)
         saturations += int(info["saturated_joints"])
         clearance = min(clearance, float(info["min_clearance"]))
         ee.append(np.asarray(info["end_effector"], dtype=float))
@@ -253,11 +431,13 @@ def run_episode(
             obstacles=tuple(env.episode.obstacles),
             title=f"{name} on {env.scenario.name} (seed {seed})",
         )
+    success = time_to_goal is not None
     return EpisodeResult(
         scenario=env.scenario.name,
         policy=name,
         seed=int(seed),
-        success=time_to_goal is not None,
+        success=success,
+        success_without_contact=success and contact_steps == 0,
         time_to_goal_s=time_to_goal,
         final_distance_mm=float(info["distance"]) * 1000.0,
         path_length_mm=float(np.sum(step_lengths)) * 1000.0,
@@ -266,12 +446,33 @@ def run_episode(
         min_clearance_mm=clearance * 1000.0 if math.isfinite(clearance) else None,
         contacts=contacts,
         contact_steps=contact_steps,
+        contact_events=contact_events,
+        contact_time_s=contact_steps * env.control_dt,
         saturations=saturations,
         failed_modules=int(info["failed_modules"]),
         steps=steps,
         episode_return=total,
+        extra=_episode_info(policy),
         trajectory=trajectory,
     )
+
+
+def iter_episodes(
+    env: ModularArmEnv,
+    policy: Any,
+    seeds: Sequence[int],
+    *,
+    label: str | None = None,
+    record_first: bool = False,
+    progress: bool = False,
+) -> Iterator[EpisodeResult]:
+    """One episode per seed on ``env``, yielded as each ends (a caller keeps the finished ones if one fails)."""
+    from tqdm import tqdm
+
+    desc = f"{label or getattr(policy, 'name', type(policy).__name__)} on {env.scenario.name}"
+    with tqdm(seeds, desc=desc, disable=not progress, leave=False) as bar:
+        for k, seed in enumerate(bar):
+            yield run_episode(env, policy, seed, label=label, record=record_first and k == 0)
 
 
 def run_episodes(
@@ -284,28 +485,68 @@ def run_episodes(
     record_first: bool = False,
     progress: bool = False,
     env_kwargs: Mapping[str, Any] | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> list[EpisodeResult]:
-    """``episodes`` episodes with seeds ``seed, seed + 1, …`` on one env; the first one recorded if asked."""
-    from tqdm import tqdm
+    """``episodes`` episodes with seeds ``seed, seed + 1, …`` (or exactly ``seeds``) on one env.
 
-    env = ModularArmEnv(scenario, **dict(env_kwargs or {}))
+    ``env_kwargs`` may use the module conveniences of :func:`env_arguments`; the first
+    episode is recorded if asked.
+    """
+    env = make_env(scenario, env_kwargs)
     try:
-        seeds = range(seed, seed + episodes)
-        bar = tqdm(seeds, desc=f"{label or policy.name} on {scenario}", disable=not progress, leave=False)
-        return [run_episode(env, policy, s, label=label, record=record_first and k == 0) for k, s in enumerate(bar)]
+        chosen = range(seed, seed + episodes) if seeds is None else seeds
+        return list(iter_episodes(env, policy, chosen, label=label, record_first=record_first, progress=progress))
     finally:
         env.close()
 
 
+def read_seeds_file(path: str | Path, scenario: str | None = None) -> list[int]:
+    """The seeds of a verified-set JSON (``{"verified_seeds": [...], …}``) or of a plain JSON list.
+
+    A file that names its ``scenario`` must name ``scenario`` (when given): its seeds were
+    verified on that scenario only. Raises ``ValueError`` saying what is wrong.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as err:
+        raise ValueError(err.strerror or str(err)) from err
+    except json.JSONDecodeError as err:
+        raise ValueError(f"not JSON ({err})") from err
+    if isinstance(data, dict):
+        if "verified_seeds" not in data:
+            raise ValueError("has no top-level 'verified_seeds' list")
+        named = data.get("scenario")
+        if scenario is not None and isinstance(named, str) and named != scenario:
+            raise ValueError(f"lists seeds of scenario {named!r}, not {scenario!r}")
+        data = data["verified_seeds"]
+    if not isinstance(data, list) or not data:
+        raise ValueError("must hold a non-empty list of seeds")
+    bad = [s for s in data if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+    if bad:
+        raise ValueError(f"seeds must be non-negative integers, got {bad[0]!r}")
+    repeated = [s for s, count in Counter(data).items() if count > 1]
+    if repeated:
+        raise ValueError(f"seed {repeated[0]} is listed more than once")
+    return list(data)
+
+
 # -- summaries -------------------------------------------------------------------------------------
+#: Per-episode metrics summarized by mean, std and median (``None`` values, e.g. no time to goal, skipped).
 _NUMERIC = (
     "time_to_goal_s",
     "final_distance_mm",
     "path_length_mm",
     "peak_speed_mm_s",
+    "goal_reach_fraction",
     "min_clearance_mm",
     "contacts",
+    "contact_steps",
+    "contact_events",
+    "contact_time_s",
     "saturations",
+    "failed_modules",
+    "steps",
+    "episode_return",
 )
 
 
@@ -316,23 +557,60 @@ def _mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
     return float(arr.mean()), float(arr.std())
 
 
+def _median(values: Sequence[float]) -> float | None:
+    return float(np.median(np.asarray(values, dtype=float))) if values else None
+
+
+def _rate(flags: Sequence[bool]) -> float | None:
+    return sum(bool(f) for f in flags) / len(flags) if flags else None
+
+
 def aggregate(results: Sequence[EpisodeResult]) -> dict[str, Any]:
-    """Success rates and mean ± std of every metric (``time_to_goal_s`` over successful episodes only)."""
-    n = len(results)
+    """Rates, and mean ± std and median of every metric (``time_to_goal_s`` over successful episodes only).
+
+    ``collision_free_success_rate`` is the older name of ``success_without_contact_rate``
+    (same value). The policy's ``episode_info()`` keys are summarized too: numbers by
+    mean/std/median, flags by ``<key>_rate``, strings by ``<key>_counts``.
+    """
+    clean = _rate([r.success_without_contact for r in results])
     summary: dict[str, Any] = {
-        "episodes": n,
-        "success_rate": sum(r.success for r in results) / n if n else None,
-        "collision_free_success_rate": sum(r.success and r.contacts == 0 for r in results) / n if n else None,
-        "collision_episode_rate": sum(r.contacts > 0 for r in results) / n if n else None,
+        "episodes": len(results),
+        "success_rate": _rate([r.success for r in results]),
+        "success_without_contact_rate": clean,
+        "collision_free_success_rate": clean,
+        "collision_episode_rate": _rate([r.contacts > 0 for r in results]),
     }
     for key in _NUMERIC:
         values = [getattr(r, key) for r in results if getattr(r, key) is not None]
         summary[f"{key}_mean"], summary[f"{key}_std"] = _mean_std(values)
+        summary[f"{key}_median"] = _median(values)
+    for key, value in _aggregate_extra(results).items():
+        summary.setdefault(key, value)
+    return summary
+
+
+def _aggregate_extra(results: Sequence[EpisodeResult]) -> dict[str, Any]:
+    """Summaries of the policies' ``episode_info()`` values, key by key (``None`` values skipped)."""
+    keys = list(dict.fromkeys(key for r in results for key in r.extra))
+    summary: dict[str, Any] = {}
+    for key in keys:
+        values = [r.extra[key] for r in results if r.extra.get(key) is not None]
+        if values and all(isinstance(v, bool) for v in values):
+            summary[f"{key}_rate"] = _rate(values)
+        elif values and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            summary[f"{key}_mean"], summary[f"{key}_std"] = _mean_std(values)
+            summary[f"{key}_median"] = _median(values)
+        elif values and all(isinstance(v, str) for v in values):
+            summary[f"{key}_counts"] = dict(Counter(values))
     return summary
 
 
 def _pm(mean: float | None, std: float | None, digits: int = 1) -> str:
     return "—" if mean is None else f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def _num(value: float | None, digits: int = 1) -> str:
+    return "—" if value is None else f"{value:.{digits}f}"
 
 
 def _pct(value: float | None) -> str:
@@ -346,7 +624,9 @@ TABLE_COLUMNS = (
     ("success", "success"),
     ("clean", "success w/o contact"),
     ("collided", "episodes with contact"),
+    ("contact_time", "contact time (s)"),
     ("time", "time to goal (s)"),
+    ("time_median", "median time to goal (s)"),
     ("distance", "final distance (mm)"),
     ("path", "EE path (mm)"),
     ("speed", "peak EE speed (mm/s)"),
@@ -355,15 +635,21 @@ TABLE_COLUMNS = (
 
 
 def table_row(label: str, scenario: str, summary: Mapping[str, Any]) -> dict[str, str]:
-    """One row of the results table as strings, keyed like :data:`TABLE_COLUMNS`."""
+    """One row of the results table as strings, keyed like :data:`TABLE_COLUMNS`.
+
+    Summaries written before a metric existed (no ``contact_time_s_mean`` …) show ``—`` there.
+    """
+    clean = summary.get("success_without_contact_rate", summary.get("collision_free_success_rate"))
     return {
         "policy": label,
         "scenario": scenario,
         "episodes": str(summary["episodes"]),
         "success": _pct(summary["success_rate"]),
-        "clean": _pct(summary["collision_free_success_rate"]),
+        "clean": _pct(clean),
         "collided": _pct(summary["collision_episode_rate"]),
+        "contact_time": _pm(summary.get("contact_time_s_mean"), summary.get("contact_time_s_std"), 2),
         "time": _pm(summary["time_to_goal_s_mean"], summary["time_to_goal_s_std"]),
+        "time_median": _num(summary.get("time_to_goal_s_median")),
         "distance": _pm(summary["final_distance_mm_mean"], summary["final_distance_mm_std"]),
         "path": _pm(summary["path_length_mm_mean"], summary["path_length_mm_std"], 0),
         "speed": _pm(summary["peak_speed_mm_s_mean"], summary["peak_speed_mm_s_std"], 0),
@@ -393,10 +679,12 @@ def result_line(result: EpisodeResult) -> str:
     return (
         f"{result.policy} on {result.scenario} (seed {result.seed}): success={'yes' if result.success else 'no'}, "
         f"{reached}, final distance {result.final_distance_mm:.1f} mm, path {result.path_length_mm:.0f} mm"
-        f"{clearance}, contacts {result.contacts}, failed modules {result.failed_modules}"
+        f"{clearance}, contacts {result.contacts} ({result.contact_events} events, {result.contact_time_s:.2f} s), "
+        f"failed modules {result.failed_modules}"
     )
 
 
+# -- files ----------------------------------------------------------------------------------------------
 def _json_ready(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
@@ -407,25 +695,59 @@ def _json_ready(value: Any) -> Any:
     return value
 
 
-def write_json(path: str | Path, meta: Mapping[str, Any], results: Sequence[EpisodeResult]) -> Path:
-    """``{"meta": …, "summary": …, "episodes": [per-episode rows]}``."""
+def _replace_atomically(path: str | Path, text: str) -> Path:
+    """Write ``text`` to a temporary file beside ``path``, then rename it over ``path``.
+
+    A reader never sees a half-written file, and an interrupted write leaves the old one.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = {"meta": dict(meta), "summary": aggregate(results), "episodes": [r.row() for r in results]}
-    path.write_text(json.dumps(_json_ready(data), indent=2) + "\n")
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "w", newline="") as stream:
+            stream.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)  # mkstemp makes it private; a plain open would not
+        os.replace(temporary, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(temporary)
+        raise
     return path
+
+
+def write_json(
+    path: str | Path,
+    meta: Mapping[str, Any],
+    results: Sequence[EpisodeResult],
+    *,
+    error: str | None = None,
+    details: Mapping[str, Any] | None = None,
+) -> Path:
+    """``{"complete": …, "meta": …, "summary": …, "episodes": [per-episode rows]}``, replaced atomically.
+
+    With ``error`` the run did not finish: ``"complete": false``, the error, ``details`` and
+    the episodes that did finish (the summary covers those only).
+    """
+    data: dict[str, Any] = {"complete": error is None}
+    if error is not None:
+        data.update(error=error, **dict(details or {}))
+    data.update(meta=dict(meta), summary=aggregate(results), episodes=[r.row() for r in results])
+    # default=str: a literal such as a set in --env-kwargs is recorded rather than failing the write
+    return _replace_atomically(path, json.dumps(_json_ready(data), indent=2, default=str) + "\n")
 
 
 def write_csv(path: str | Path, results: Sequence[EpisodeResult]) -> Path:
-    """One row per episode (empty cells for ``None``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """One row per episode (empty cells for ``None``; policy info columns after the metrics), replaced atomically."""
     rows = [r.row() for r in results]
-    with path.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    return path
+    names = [f.name for f in fields(EpisodeResult) if f.name not in ("extra", "trajectory")]
+    names += list(dict.fromkeys(key for r in results for key in r.extra))
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=names, restval="")
+    writer.writeheader()
+    writer.writerows(rows)
+    return _replace_atomically(path, buffer.getvalue())
 
 
 def write_figures(traj: Trajectory, directory: str | Path, stem: str) -> list[Path]:
@@ -442,44 +764,68 @@ def write_figures(traj: Trajectory, directory: str | Path, stem: str) -> list[Pa
 def record_video(
     policy: Any, scenario: str, seed: int, path: str | Path, frame_every: int = 1, env_kwargs: Mapping | None = None
 ) -> tuple[Path, int]:
-    """Run one episode with ``render_mode="rgb_array"`` and write its frames; returns the path and frame count."""
-    env = ModularArmEnv(scenario, render_mode="rgb_array", **dict(env_kwargs or {}))
+    """Run one episode with ``render_mode="rgb_array"`` and write its frames in real time; returns the path and count."""
+    env = make_env(scenario, env_kwargs, render_mode="rgb_array")
     frames: list[np.ndarray] = []
     try:
         run_episode(env, policy, seed, frames=frames, frame_every=frame_every)
     finally:
         env.close()
-    fps = env.metadata["render_fps"] / frame_every
+    fps = 1.0 / (env.control_dt * frame_every)  # one frame per kept step: real time at any control rate
     return write_video(frames, path, fps=fps), len(frames)
 
 
 # -- command line ----------------------------------------------------------------------------------
+#: MDC flags: (argparse dest, MDCConfig field, flag).
+_MDC_OPTIONS = (
+    ("avoidance", "avoidance", "--avoidance"),
+    ("broadcast", "broadcast", "--broadcast"),
+    ("broadcast_depth", "broadcast_depth", "--broadcast-depth"),
+    ("tau_ee", "tau_end_effector", "--tau-ee"),
+    ("tau_growth", "tau_growth", "--tau-growth"),
+)
+
+
 def _add_mdc_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("MDC options")
+    group = parser.add_argument_group("MDC options (--policy mdc only)")
     defaults = MDCConfig()
-    group.add_argument("--avoidance", choices=AVOIDANCE_MODES, default=defaults.avoidance)
-    group.add_argument("--broadcast", action="store_true", help="relay avoidance to base-side modules")
-    group.add_argument("--broadcast-depth", type=int, default=defaults.broadcast_depth, help="hops a request travels")
-    group.add_argument("--tau-ee", type=float, default=defaults.tau_end_effector, help="end-effector τ (s)")
-    group.add_argument("--tau-growth", type=float, default=defaults.tau_growth, help="τ factor per hop to the base")
-
-
-def _mdc_config(args: argparse.Namespace) -> MDCConfig:
-    return MDCConfig(
-        tau_end_effector=args.tau_ee,
-        tau_growth=args.tau_growth,
-        avoidance=args.avoidance,
-        broadcast=args.broadcast,
-        broadcast_depth=args.broadcast_depth,
+    group.add_argument("--avoidance", choices=AVOIDANCE_MODES, help=f"default {defaults.avoidance}")
+    group.add_argument("--broadcast", action="store_true", default=None, help="relay avoidance to base-side modules")
+    group.add_argument(
+        "--broadcast-depth", type=int, help=f"hops a request travels (default {defaults.broadcast_depth})"
     )
+    group.add_argument("--tau-ee", type=float, help=f"end-effector τ in s (default {defaults.tau_end_effector})")
+    group.add_argument("--tau-growth", type=float, help=f"τ factor per hop to the base (default {defaults.tau_growth})")
+
+
+def _mdc_config(parser: argparse.ArgumentParser, args: argparse.Namespace) -> MDCConfig | None:
+    """The MDC options given on the command line as a config (``None`` for other policies)."""
+    given = {name: getattr(args, dest) for dest, name, _ in _MDC_OPTIONS if getattr(args, dest) is not None}
+    if args.policy != "mdc":
+        if given:
+            flag = next(flag for dest, _, flag in _MDC_OPTIONS if getattr(args, dest) is not None)
+            parser.error(f"{flag} is an MDC option; it does nothing with --policy {args.policy}")
+        return None
+    try:
+        return MDCConfig(**given)
+    except (TypeError, ValueError) as err:
+        parser.error(f"{_flag_named_first(str(err))}: {err}")
+
+
+def _flag_named_first(message: str) -> str:
+    """The MDC flag whose config field the message names first (the longest name at a tie: broadcast_depth)."""
+    named = [(message.find(name), -len(name), flag) for _, name, flag in _MDC_OPTIONS if name in message]
+    return min(named)[2] if named else "MDC options"
 
 
 def mdc_label(config: MDCConfig) -> str:
     """A short name of an MDC variant, e.g. ``mdc`` or ``mdc[avoidance=off]``."""
     default = MDCConfig()
+    # Field by field, not asdict: a nested config (chain) compares as itself, not as a dict.
+    values = {f.name: getattr(config, f.name) for f in fields(config)}
     changed = [
         f"{k}={v}"
-        for k, v in asdict(config).items()
+        for k, v in values.items()
         if v != getattr(default, k) and not (k.startswith("broadcast_") and not config.broadcast)
     ]
     return "mdc" + (f"[{', '.join(changed)}]" if changed else "")
@@ -493,10 +839,34 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--policy", default="mdc", help=f"one of {POLICY_NAMES} or a saved SB3 model .zip")
     parser.add_argument("--scenario", default="paper_reach", choices=SCENARIOS)
-    parser.add_argument("--episodes", type=int, default=1)
-    parser.add_argument("--seed", type=int, default=0, help="episode k uses reset seed seed + k")
+    parser.add_argument("--episodes", type=int, help="episodes to run (default 1, or every seed of --seeds-file)")
+    parser.add_argument("--seed", type=int, help="episode k uses reset seed seed + k (default 0)")
+    parser.add_argument(
+        "--seeds-file",
+        type=Path,
+        help="run exactly these seeds: a JSON list, or a verified set with a 'verified_seeds' list "
+        "(with --episodes N, its first N)",
+    )
     parser.add_argument("--max-cycles", type=int, default=None, help="override the scenario's episode length")
-    parser.add_argument("--backend", choices=BACKENDS, default="pybullet", help="physics backend of the env")
+    parser.add_argument("--backend", choices=BACKENDS, help="physics backend of the env (default pybullet)")
+    parser.add_argument(
+        "--env-kwargs",
+        action="append",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="env arguments, values as Python literals: control_dt=0.05, num_modules=8, physics_dt=0.005, "
+        "max_cycles=..., success_tolerance=..., any module field for every module (sensor_range=0.1, "
+        "radius=0.02 …) or lengths=[0.1, 0.1, 0.3, 0.1, 0.1, 0.1] (one per module)",
+    )
+    parser.add_argument(
+        "--torch-threads", type=int, default=1, help="torch threads for a saved SB3 model (default 1: fastest here)"
+    )
+    parser.add_argument(
+        "--planner-time-budget",
+        type=float,
+        help=f"seconds the planner may search per episode (--policy planner; default {DEFAULT_PLANNER_TIME_BUDGET_S})",
+    )
     parser.add_argument("--json", type=Path, help="per-episode rows and the summary as JSON")
     parser.add_argument("--csv", type=Path, help="per-episode rows as CSV")
     parser.add_argument("--plots", "--out", dest="plots", type=Path, help="directory for the figures (first episode)")
@@ -509,52 +879,222 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def evaluate_command(argv: Sequence[str] | None = None, out: Callable[[str], None] = print) -> list[EpisodeResult]:
-    """The ``mdc-eval`` run command; returns the episode results."""
-    args = build_parser().parse_args(argv)
-    if args.episodes < 1:
-        raise SystemExit("--episodes must be at least 1")
-    config = _mdc_config(args)
-    policy = make_policy(args.policy, config)
-    label = mdc_label(config) if args.policy == "mdc" else getattr(policy, "name", args.policy)
-    env_kwargs: dict[str, Any] = {"backend": args.backend}
-    if args.max_cycles:
-        env_kwargs["max_cycles"] = args.max_cycles
-    want_picture = args.plots is not None or (args.episodes == 1 and not args.no_picture) or args.picture
-    results = run_episodes(
+def _check_counts(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    for flag, value in (("--episodes", args.episodes), ("--frame-every", args.frame_every)):
+        if value is not None and value < 1:
+            parser.error(f"{flag} must be at least 1, got {value}")
+    if args.torch_threads < 1:
+        parser.error(f"--torch-threads must be at least 1, got {args.torch_threads}")
+    budget = args.planner_time_budget
+    if budget is not None and not 0 < budget < math.inf:
+        parser.error(f"--planner-time-budget must be a positive time in seconds, got {budget}")
+    if budget is not None and args.policy != "planner":
+        parser.error(f"--planner-time-budget does nothing with --policy {args.policy}")
+
+
+def _seeds(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[int]:
+    """The reset seeds of the run: ``seed, seed + 1, …`` or those of ``--seeds-file``."""
+    if args.seeds_file is None:
+        first = 0 if args.seed is None else args.seed
+        return list(range(first, first + (args.episodes or 1)))
+    if args.seed is not None:
+        parser.error("--seed and --seeds-file exclude each other (the file lists the seeds)")
+    try:
+        seeds = read_seeds_file(args.seeds_file, args.scenario)
+    except ValueError as err:
+        parser.error(f"--seeds-file {args.seeds_file}: {err}")
+    if args.episodes is not None and args.episodes > len(seeds):
+        parser.error(f"--episodes {args.episodes} but --seeds-file {args.seeds_file} lists {len(seeds)} seeds")
+    return seeds[: args.episodes]
+
+
+def _policy(parser: argparse.ArgumentParser, args: argparse.Namespace, config: MDCConfig | None) -> tuple[Any, str]:
+    """The policy and its label in tables and rows."""
+    budget = DEFAULT_PLANNER_TIME_BUDGET_S if args.planner_time_budget is None else args.planner_time_budget
+    try:
+        policy = make_policy(args.policy, config, torch_threads=args.torch_threads, planner_time_budget_s=budget)
+    except SystemExit as err:  # make_policy's messages for its other callers; here an argparse error
+        if not isinstance(err.code, str):
+            raise
+        parser.error(err.code.replace("\n", " "))
+    except (TypeError, ValueError) as err:
+        parser.error(f"--policy {args.policy}: {err}")
+    if args.policy == "mdc":
+        return policy, mdc_label(config or MDCConfig())
+    if args.policy == "planner" and budget != DEFAULT_PLANNER_TIME_BUDGET_S:
+        return policy, f"planner[time_budget_s={budget:g}]"
+    return policy, getattr(policy, "name", args.policy)
+
+
+def _check_outputs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Fail before the run, not after it, when ``--json``/``--csv`` cannot be written."""
+    given = {flag: path for flag, path in (("--json", args.json), ("--csv", args.csv)) if path is not None}
+    if len(given) == 2 and given["--json"].resolve() == given["--csv"].resolve():
+        parser.error("--json and --csv name the same file")
+    for flag, path in given.items():
+        if path.is_dir():
+            parser.error(f"{flag} {path} is a directory")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            parser.error(f"{flag} {path}: cannot create {path.parent} ({err.strerror or err})")
+        if not os.access(path.parent, os.W_OK):
+            parser.error(f"{flag} {path}: {path.parent} is not writable")
+
+
+def _env_kwargs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict[str, Any]:
+    """``--env-kwargs`` pairs with ``--backend`` and ``--max-cycles`` folded in (they must agree)."""
+    try:
+        kwargs = parse_env_kwargs([item for group in args.env_kwargs for item in group])
+    except ValueError as err:
+        parser.error(f"--env-kwargs: {err}")
+    for flag, key in (("--backend", "backend"), ("--max-cycles", "max_cycles")):
+        value = getattr(args, key)
+        if value is None:
+            continue
+        if key in kwargs and kwargs[key] != value:
+            parser.error(f"{flag} {value} and --env-kwargs {key}={kwargs[key]!r} disagree")
+        kwargs[key] = value
+    if "scenario" in kwargs:
+        parser.error("--env-kwargs: give the scenario with --scenario")
+    return kwargs
+
+
+def _make_checked_env(parser: argparse.ArgumentParser, scenario: str, kwargs: Mapping[str, Any]) -> ModularArmEnv:
+    """The run's env, built before any episode so a bad argument is a usage error, not a crash mid-run."""
+    try:
+        return make_env(scenario, kwargs)
+    except (TypeError, ValueError) as err:
+        parser.error(f"--env-kwargs: {' '.join(str(err).split())}")
+
+
+def _abandon(
+    args: argparse.Namespace,
+    meta: Mapping[str, Any],
+    results: Sequence[EpisodeResult],
+    seeds: Sequence[int],
+    error: str,
+    details: Mapping[str, Any],
+    code: int,
+) -> None:
+    """Record a run that did not finish (JSON marked incomplete, no CSV), say so on stderr, exit ``code``."""
+    done = len(results)
+    what = [f"{error} in episode {done + 1} of {len(seeds)} (seed {seeds[done]}); {done} finished"]
+    if args.json is not None:
+        write_json(args.json, meta, results, error=error, details=details)
+        what.append(f'wrote {args.json} marked incomplete ("complete": false)')
+    if args.csv is not None:
+        stale = " (the file already there is from an earlier run)" if args.csv.exists() else ""
+        what.append(f"no CSV written to {args.csv}{stale}")
+    print(f"mdc-eval: error: {'; '.join(what)}", file=sys.stderr)
+    raise SystemExit(code)
+
+
+def _run(
+    args: argparse.Namespace, env: ModularArmEnv, policy: Any, label: str, seeds: list[int], meta: Mapping[str, Any]
+) -> list[EpisodeResult]:
+    """Every episode, or a recorded incomplete run and a non-zero exit if one raises or the user interrupts."""
+    want_picture = args.plots is not None or (len(seeds) == 1 and not args.no_picture) or args.picture
+    results: list[EpisodeResult] = []
+    episodes = iter_episodes(
+        env,
         policy,
-        args.scenario,
-        args.episodes,
-        args.seed,
+        seeds,
         label=label,
         record_first=bool(want_picture),
-        progress=not args.no_progress and args.episodes > 1,
-        env_kwargs=env_kwargs,
+        progress=not args.no_progress and len(seeds) > 1,
     )
-    if args.episodes <= 10:
+    try:
+        for result in episodes:
+            results.append(result)
+    except KeyboardInterrupt:
+        _abandon(args, meta, results, seeds, "interrupted", {"failed_seed": seeds[len(results)]}, 130)
+    except Exception as err:  # noqa: BLE001 - any failure of a policy or the env ends the run the same way
+        message = f"{type(err).__name__}: {' '.join(str(err).split())}"
+        details = {"failed_seed": seeds[len(results)], "traceback": traceback.format_exc()}
+        _abandon(args, meta, results, seeds, message, details, 1)
+    finally:
+        episodes.close()
+        env.close()
+    return results
+
+
+def _meta(
+    argv: Sequence[str] | None,
+    args: argparse.Namespace,
+    label: str,
+    seeds: Sequence[int],
+    env: ModularArmEnv,
+    env_kwargs: Mapping[str, Any],
+) -> dict[str, Any]:
+    """What the JSON records about the run, enough to repeat it."""
+    meta: dict[str, Any] = {
+        "command": "mdc-eval " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "policy": label,
+        "scenario": args.scenario,
+        "episodes": len(seeds),
+        "seed": None if args.seeds_file is not None else seeds[0],
+        "backend": env.backend_name,
+        "control_dt": env.control_dt,
+        "max_cycles": env.max_cycles,
+        "env_kwargs": dict(env_kwargs),
+    }
+    if args.seeds_file is not None:
+        meta.update(seeds_file=str(args.seeds_file), seeds=list(seeds))
+    if args.policy not in POLICY_NAMES:
+        meta["torch_threads"] = args.torch_threads
+    if args.policy == "planner":
+        budget = args.planner_time_budget
+        meta["planner_time_budget_s"] = DEFAULT_PLANNER_TIME_BUDGET_S if budget is None else budget
+    return meta
+
+
+def evaluate_command(argv: Sequence[str] | None = None, out: Callable[[str], None] = print) -> list[EpisodeResult]:
+    """The ``mdc-eval`` run command; returns the episode results.
+
+    Every argument is checked (the env built once) before the first episode: bad input is an
+    argparse error (exit code 2). A run that fails or is interrupted exits non-zero (1, or 130
+    on Ctrl-C) after writing its JSON marked incomplete.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _check_counts(parser, args)
+    seeds = _seeds(parser, args)
+    policy, label = _policy(parser, args, _mdc_config(parser, args))
+    _check_outputs(parser, args)
+    env_kwargs = _env_kwargs(parser, args)
+    env = _make_checked_env(parser, args.scenario, env_kwargs)
+    meta = _meta(argv, args, label, seeds, env, env_kwargs)
+    results = _run(args, env, policy, label, seeds, meta)
+    if len(results) <= 10:
         for result in results:
             out(result_line(result))
-    if args.episodes > 1:
+    if len(results) > 1:
+        if args.seeds_file is not None:
+            out(f"seeds: the {len(seeds)} listed in {args.seeds_file}")
         out(format_table([table_row(label, args.scenario, aggregate(results))]))
-    stem = f"{args.policy if args.policy in POLICY_NAMES else policy.name}_{args.scenario}"
-    traj = results[0].trajectory
-    if traj is not None:
-        if args.plots is not None:
-            for path in write_figures(traj, args.plots, stem):
-                out(f"wrote {path}")
-        if args.picture is not None or args.plots is None:
-            picture = args.picture or Path(f"{stem}.png")
-            out(f"wrote {plot_summary(traj, picture)}")
-    if args.video is not None:
-        path, count = record_video(policy, args.scenario, args.seed, args.video, args.frame_every, env_kwargs)
-        out(f"wrote {path} ({count} frames)")
-    meta = {"command": "mdc-eval " + " ".join(argv if argv is not None else sys.argv[1:]), "policy": label}
-    meta.update(scenario=args.scenario, episodes=args.episodes, seed=args.seed, backend=args.backend)
     if args.json is not None:
         out(f"wrote {write_json(args.json, meta, results)}")
     if args.csv is not None:
         out(f"wrote {write_csv(args.csv, results)}")
+    _write_pictures(args, policy, results[0].trajectory, out)
+    if args.video is not None:
+        path, count = record_video(policy, args.scenario, seeds[0], args.video, args.frame_every, env_kwargs)
+        out(f"wrote {path} ({count} frames)")
     return results
+
+
+def _write_pictures(args: argparse.Namespace, policy: Any, traj: Trajectory | None, out: Callable[[str], None]) -> None:
+    """The first episode's figures (``--plots``) and summary picture (``--picture``, or by default for one episode)."""
+    if traj is None:
+        return
+    stem = f"{args.policy if args.policy in POLICY_NAMES else policy.name}_{args.scenario}"
+    if args.plots is not None:
+        for path in write_figures(traj, args.plots, stem):
+            out(f"wrote {path}")
+    if args.picture is not None or args.plots is None:
+        picture = args.picture or Path(f"{stem}.png")
+        out(f"wrote {plot_summary(traj, picture)}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -2,24 +2,33 @@
 
 import csv
 import json
+import sys
+import types
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
+import baselines.evaluate as evaluate
 from baselines.evaluate import (
+    EpisodeResult,
     SB3Policy,
     aggregate,
+    env_arguments,
     evaluate_command,
     format_table,
     load_sb3_model,
     main,
+    parse_env_kwargs,
     run_episode,
     run_episodes,
     table_row,
+    write_csv,
+    write_json,
 )
 from baselines.mdc import MDCController
 from baselines.reference import DLSController, ZeroPolicy
+from mdc_env.arm import SIMULATION_MODULE
 from mdc_env.env import OBS_DIM
 
 
@@ -33,6 +42,7 @@ def test_metrics_of_a_successful_episode_are_consistent(make_env):
     straight = np.linalg.norm(traj.end_effector[-1] - traj.end_effector[0]) * 1000
     assert result.path_length_mm >= straight - 1e-6
     assert result.min_clearance_mm is None  # no obstacles
+    assert result.success_without_contact and result.contact_events == 0 and result.contact_time_s == 0.0
     goal_from_base = np.linalg.norm(traj.goal - np.array(env.arm.base_position))
     assert result.goal_reach_fraction == pytest.approx(goal_from_base / env.arm.reach)
     step_speeds = np.linalg.norm(np.diff(traj.end_effector, axis=0), axis=1) / env.control_dt * 1000
@@ -46,6 +56,7 @@ def test_failed_episode_reports_no_time_and_the_contacts_with_obstacles(make_env
     assert not result.success and result.time_to_goal_s is None
     assert result.steps == 40 and result.min_clearance_mm is not None
     assert result.contacts >= result.contact_steps > 0  # seed 1: the arm drives into the bar
+    assert not result.success_without_contact
 
 
 def test_the_same_seed_gives_every_policy_the_same_episode(make_env):
@@ -88,6 +99,7 @@ def test_cli_writes_json_and_csv_rows_per_episode(tmp_path):
     results = evaluate_command(args, out=lambda _: None)
     data = json.loads((tmp_path / "o.json").read_text())
     assert [row["seed"] for row in data["episodes"]] == [10, 11, 12]
+    assert data["complete"] is True
     assert data["summary"]["episodes"] == 3 and data["meta"]["policy"] == "dls"
     assert data["episodes"][0]["min_clearance_mm"] is None
     with open(tmp_path / "o.csv") as handle:
@@ -179,9 +191,392 @@ def test_cli_runs_on_the_kinematic_backend_too(tmp_path):
     assert json.loads((tmp_path / "k.json").read_text())["meta"]["backend"] == "kinematic"
 
 
-def test_unknown_policy_names_are_rejected():
-    with pytest.raises(SystemExit, match="--policy"):
-        evaluate_command(["--policy", "telepathy"])
+def test_unknown_policy_names_are_rejected(capsys):
+    _usage_error(capsys, ["--policy", "telepathy"], "--policy")
+
+
+def _usage_error(capsys, argv, *names):
+    """``argv`` is rejected like argparse does: exit code 2, one ``mdc-eval: error:`` line naming ``names``."""
+    with pytest.raises(SystemExit) as raised:
+        evaluate_command(argv, out=lambda _: None)
+    assert raised.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err
+    last = err.splitlines()[-1]
+    assert last.startswith("mdc-eval: error: ")
+    for name in names:
+        assert name in last
+    return last
+
+
+def _result(**changes):
+    """An EpisodeResult with plain values, for summary and file tests that need no env."""
+    values = dict(
+        scenario="blocking_bars",
+        policy="p",
+        seed=0,
+        success=True,
+        success_without_contact=True,
+        time_to_goal_s=2.0,
+        final_distance_mm=5.0,
+        path_length_mm=100.0,
+        peak_speed_mm_s=50.0,
+        goal_reach_fraction=0.5,
+        min_clearance_mm=10.0,
+        contacts=0,
+        contact_steps=0,
+        contact_events=0,
+        contact_time_s=0.0,
+        saturations=0,
+        failed_modules=0,
+        steps=20,
+        episode_return=1.0,
+    )
+    values.update(changes)
+    return EpisodeResult(**values)
+
+
+# -- contact metrics, medians, tables --------------------------------------------------------------------
+def test_contact_events_count_the_starts_of_contact_and_contact_time_its_duration(make_env):
+    env = make_env(scenario="blocking_bars", max_cycles=60, backend="kinematic")
+    per_step = []
+    step = env.step
+
+    def recording_step(actions):
+        out = step(actions)
+        per_step.append(out[4]["module_0"]["collisions"] > 0)
+        return out
+
+    env.step = recording_step
+    result = run_episode(env, MDCController(avoidance="off"), seed=1)
+    starts = sum(now and not before for before, now in zip([False] + per_step[:-1], per_step, strict=True))
+    assert result.contact_steps == sum(per_step) > 0
+    assert result.contact_events == starts >= 1
+    assert result.contact_time_s == pytest.approx(result.contact_steps * env.control_dt)
+    assert not result.success_without_contact
+
+
+def test_aggregate_gives_medians_and_contact_free_success_under_both_names():
+    results = [
+        _result(seed=0, time_to_goal_s=1.0),
+        _result(seed=1, time_to_goal_s=2.0, contacts=3, contact_steps=2, contact_events=1, contact_time_s=0.1),
+        _result(seed=2, time_to_goal_s=9.0, success_without_contact=True),
+        _result(seed=3, success=False, success_without_contact=False, time_to_goal_s=None, contact_time_s=0.5),
+    ]
+    results[1].success_without_contact = False
+    summary = aggregate(results)
+    assert summary["time_to_goal_s_median"] == 2.0 and summary["time_to_goal_s_mean"] == pytest.approx(4.0)
+    assert summary["success_without_contact_rate"] == summary["collision_free_success_rate"] == 0.5
+    assert summary["contact_time_s_mean"] == pytest.approx(0.15) and summary["contact_time_s_median"] == 0.05
+    assert summary["contact_events_mean"] == 0.25
+    numeric = ("final_distance_mm", "path_length_mm", "min_clearance_mm", "contacts", "contact_steps", "steps")
+    assert all(f"{key}_median" in summary for key in numeric)
+
+
+def test_table_shows_median_time_and_contact_time_columns():
+    summary = aggregate([_result(time_to_goal_s=1.0, contact_time_s=0.2), _result(time_to_goal_s=3.0)])
+    row = table_row("mdc", "blocking_bars", summary)
+    assert row["time_median"] == "2.0" and row["time"] == "2.0 ± 1.0"
+    assert row["contact_time"] == "0.10 ± 0.10"
+    head = format_table([row], markdown=True).splitlines()[0]
+    assert "| time to goal (s) | median time to goal (s) |" in head and "contact time (s)" in head
+
+
+def test_table_row_accepts_a_summary_written_before_the_new_metrics():
+    old = {k: v for k, v in aggregate([_result()]).items() if "median" not in k and "contact_time" not in k}
+    del old["success_without_contact_rate"]
+    row = table_row("mdc", "blocking_bars", old)
+    assert row["clean"] == "100 %" and row["time_median"] == "—" and row["contact_time"] == "—"
+
+
+# -- env arguments ---------------------------------------------------------------------------------------
+def test_env_kwargs_values_are_python_literals_or_plain_strings():
+    parsed = parse_env_kwargs(["control_dt=0.05", "lengths=[0.1, 0.3]", "backend=kinematic", "goal=None"])
+    assert parsed == {"control_dt": 0.05, "lengths": [0.1, 0.3], "backend": "kinematic", "goal": None}
+    for bad in (["control_dt"], ["=1"], ["a b=1"], ["x=1", "x=2"]):
+        with pytest.raises(ValueError):
+            parse_env_kwargs(bad)
+
+
+def test_module_conveniences_change_every_module_of_the_scenarios_own_arm():
+    kwargs = env_arguments("paper_long_third_link", {"sensor_range": 0.1, "control_dt": 0.05})
+    assert kwargs["control_dt"] == 0.05
+    assert [m.sensor_range for m in kwargs["modules"]] == [0.1] * 6
+    assert [m.length for m in kwargs["modules"]] == [0.1, 0.1, 0.3, 0.1, 0.1, 0.1]  # its long link kept
+    lengths = env_arguments("paper_reach", {"lengths": [0.2, 0.1, 0.15], "radius": 0.02})["modules"]
+    assert [m.length for m in lengths] == [0.2, 0.1, 0.15] and {m.radius for m in lengths} == {0.02}
+    eight = env_arguments("paper_reach", {"num_modules": 8, "sensor_range": 0.08})
+    assert "num_modules" not in eight and len(eight["modules"]) == 8
+    assert env_arguments("paper_reach", {"max_cycles": 5}) == {"max_cycles": 5}  # nothing to resolve
+
+
+def test_cli_env_kwargs_reach_the_env_and_the_json(tmp_path):
+    args = ["--scenario", "random_reach", "--backend", "kinematic", "--no-progress", "--episodes", "2"]
+    args += ["--env-kwargs", "control_dt=0.05", "max_cycles=4", "--env-kwargs", "lengths=[0.1, 0.2, 0.3]"]
+    args += ["sensor_range=0.1", "--json", str(tmp_path / "e.json")]
+    results = evaluate_command(args, out=lambda _: None)
+    assert [r.steps for r in results] == [4, 4]
+    meta = json.loads((tmp_path / "e.json").read_text())["meta"]
+    assert meta["control_dt"] == 0.05 and meta["max_cycles"] == 4 and meta["backend"] == "kinematic"
+    assert meta["env_kwargs"]["lengths"] == [0.1, 0.2, 0.3] and meta["env_kwargs"]["sensor_range"] == 0.1
+
+
+def test_cli_env_kwargs_change_the_arm_that_is_run(tmp_path):
+    args = ["--scenario", "paper_reach", "--backend", "kinematic", "--picture", str(tmp_path / "p.png")]
+    args += ["--env-kwargs", "lengths=[0.1,0.1,0.3,0.1,0.1,0.1]", "sensor_range=0.1", "max_cycles=2"]
+    traj = evaluate_command(args, out=lambda _: None)[0].trajectory
+    assert list(traj.arm.lengths) == [0.1, 0.1, 0.3, 0.1, 0.1, 0.1]
+    assert {m.sensor_range for m in traj.arm.modules} == {0.1}
+    assert traj.arm.modules[0] == SIMULATION_MODULE.with_changes(sensor_range=0.1)
+
+
+@pytest.mark.parametrize(
+    ("pairs", "named"),
+    [
+        (["control_dt"], "control_dt"),
+        (["warp_speed=9"], "warp_speed"),
+        (["control_dt=-1"], "control_dt"),
+        (["physics_dt=fast"], "physics_dt"),
+        (["sensor_range=-0.1"], "sensor_range"),
+        (["lengths=[0.1, 0.2]", "num_modules=3"], "lengths"),
+        (["lengths=0.1"], "lengths"),
+        (["max_cycles=0"], "max_cycles"),
+        (["backend=warp"], "backend"),
+    ],
+)
+def test_bad_env_kwargs_are_one_line_usage_errors_naming_the_field(capsys, tmp_path, pairs, named):
+    _usage_error(capsys, ["--json", str(tmp_path / "x.json"), "--env-kwargs", *pairs], named)
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_env_kwargs_must_agree_with_the_backend_and_max_cycles_flags(capsys):
+    _usage_error(capsys, ["--backend", "kinematic", "--env-kwargs", "backend=pybullet"], "--backend")
+    _usage_error(capsys, ["--max-cycles", "3", "--env-kwargs", "max_cycles=4"], "--max-cycles")
+
+
+# -- other bad input ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["--avoidance", "telekinesis"], "--avoidance"),
+        (["--tau-ee", "-1"], "--tau-ee"),
+        (["--tau-growth", "nan"], "--tau-growth"),
+        (["--broadcast-depth", "0", "--broadcast"], "--broadcast-depth"),
+        (["--avoidance", "off", "--broadcast"], "--broadcast"),
+        (["--policy", "dls", "--avoidance", "off"], "--avoidance"),
+        (["--episodes", "0"], "--episodes"),
+        (["--frame-every", "0"], "--frame-every"),
+        (["--torch-threads", "0"], "--torch-threads"),
+        (["--policy", "planner", "--planner-time-budget", "0"], "--planner-time-budget"),
+        (["--policy", "planner", "--planner-time-budget", "-2"], "--planner-time-budget"),
+        (["--policy", "missing_model.zip"], "missing_model.zip"),
+    ],
+)
+def test_bad_options_are_one_line_usage_errors(capsys, argv, named):
+    _usage_error(capsys, argv, named)
+
+
+# -- seeds files -------------------------------------------------------------------------------------------
+def test_seeds_file_runs_exactly_the_listed_seeds(tmp_path):
+    verified = tmp_path / "verified.json"
+    verified.write_text(json.dumps({"scenario": "random_reach", "verified_seeds": [7, 3, 11], "note": "x"}))
+    args = ["--scenario", "random_reach", "--backend", "kinematic", "--max-cycles", "3", "--no-progress"]
+    lines = []
+    results = evaluate_command(args + ["--seeds-file", str(verified), "--json", str(tmp_path / "s.json")], lines.append)
+    assert [r.seed for r in results] == [7, 3, 11]
+    meta = json.loads((tmp_path / "s.json").read_text())["meta"]
+    assert meta["seeds"] == [7, 3, 11] and meta["seeds_file"] == str(verified) and meta["seed"] is None
+    assert any("3 listed in" in line for line in lines) and any("success w/o contact" in line for line in lines)
+    plain = tmp_path / "plain.json"
+    plain.write_text("[4, 2, 8]")
+    results = evaluate_command(args + ["--seeds-file", str(plain), "--episodes", "2"], out=lambda _: None)
+    assert [r.seed for r in results] == [4, 2]
+
+
+@pytest.mark.parametrize(
+    ("content", "says"),
+    [
+        ("{not json", "not JSON"),
+        ('{"seeds": [1]}', "verified_seeds"),
+        ('{"verified_seeds": []}', "non-empty"),
+        ('{"verified_seeds": [1, "2"]}', "integers"),
+        ('{"verified_seeds": [1, 1]}', "more than once"),
+        ('{"scenario": "blocking_bars", "verified_seeds": [1]}', "blocking_bars"),
+    ],
+)
+def test_a_bad_seeds_file_is_a_usage_error_saying_what_is_wrong(capsys, tmp_path, content, says):
+    path = tmp_path / "seeds.json"
+    path.write_text(content)
+    _usage_error(capsys, ["--scenario", "random_reach", "--seeds-file", str(path)], "--seeds-file", says)
+
+
+def test_seeds_file_excludes_seed_and_bounds_episodes(capsys, tmp_path):
+    path = tmp_path / "seeds.json"
+    path.write_text("[1, 2]")
+    _usage_error(capsys, ["--seeds-file", str(path), "--seed", "3"], "--seed")
+    _usage_error(capsys, ["--seeds-file", str(path), "--episodes", "3"], "--episodes")
+    _usage_error(capsys, ["--seeds-file", str(tmp_path / "nowhere.json")], "--seeds-file")
+
+
+# -- policy hooks and the planner --------------------------------------------------------------------------
+class _InfoPolicy(ZeroPolicy):
+    """Holds still and reports scalars about its episode, like a planner does."""
+
+    name = "info"
+
+    def reset(self, env=None, seed=None):
+        self.seed = seed
+
+    def episode_info(self):
+        return {"plan_status": "solved" if self.seed % 2 else "timeout", "plan_time_s": np.float64(self.seed / 10)}
+
+
+def test_a_policys_episode_info_lands_in_rows_json_csv_and_the_summary(tmp_path):
+    results = run_episodes(
+        _InfoPolicy(), "random_reach", 3, seed=1, env_kwargs={"max_cycles": 2, "backend": "kinematic"}
+    )
+    assert results[0].extra == {"plan_status": "solved", "plan_time_s": 0.1}
+    assert type(results[0].extra["plan_time_s"]) is float
+    summary = aggregate(results)
+    assert summary["plan_status_counts"] == {"solved": 2, "timeout": 1}
+    assert summary["plan_time_s_median"] == pytest.approx(0.2)
+    write_csv(tmp_path / "r.csv", results)
+    with open(tmp_path / "r.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [row["plan_status"] for row in rows] == ["solved", "timeout", "solved"]
+    write_json(tmp_path / "r.json", {}, results)
+    assert json.loads((tmp_path / "r.json").read_text())["episodes"][2]["plan_time_s"] == pytest.approx(0.3)
+
+
+def test_episode_info_may_not_reuse_a_metric_name(make_env):
+    class Clashing(ZeroPolicy):
+        def episode_info(self):
+            return {"success": True}
+
+    with pytest.raises(ValueError, match="success"):
+        run_episode(make_env(scenario="random_reach", max_cycles=1, backend="kinematic"), Clashing(), seed=0)
+
+
+@pytest.fixture
+def fake_planner(monkeypatch):
+    """A stand-in ``baselines.planner`` module recording how the CLI built its controller."""
+    built = []
+
+    class PlannerController(ZeroPolicy):
+        name = "planner"
+
+        def __init__(self, time_budget_s=5.0, margin_m=0.02, seed=None):
+            self.time_budget_s = time_budget_s
+            built.append(self)
+
+        def episode_info(self):
+            return {"planner_status": "solved", "planner_solvable": True, "planner_time_s": 0.01}
+
+    monkeypatch.setitem(sys.modules, "baselines.planner", types.SimpleNamespace(PlannerController=PlannerController))
+    return built
+
+
+def test_planner_policy_is_built_with_the_time_budget_and_reports_its_status(tmp_path, fake_planner):
+    args = ["--policy", "planner", "--planner-time-budget", "0.5", "--scenario", "random_obstacles"]
+    args += ["--backend", "kinematic", "--max-cycles", "2", "--json", str(tmp_path / "p.json"), "--no-picture"]
+    results = evaluate_command(args, out=lambda _: None)
+    assert fake_planner[0].time_budget_s == 0.5
+    data = json.loads((tmp_path / "p.json").read_text())
+    assert data["episodes"][0]["planner_status"] == "solved" and data["meta"]["planner_time_budget_s"] == 0.5
+    assert results[0].policy == "planner[time_budget_s=0.5]"
+
+
+def test_planner_policy_without_the_planner_module_is_a_usage_error(capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "baselines.planner", None)  # import fails as if the file were missing
+    _usage_error(capsys, ["--policy", "planner"], "baselines/planner.py")
+
+
+def test_the_real_planner_runs_through_the_cli(tmp_path):
+    pytest.importorskip("baselines.planner")
+    args = ["--policy", "planner", "--planner-time-budget", "1", "--scenario", "random_obstacles", "--max-cycles", "5"]
+    results = evaluate_command(args + ["--json", str(tmp_path / "p.json"), "--no-picture"], out=lambda _: None)
+    assert results[0].steps <= 5
+    row = json.loads((tmp_path / "p.json").read_text())["episodes"][0]
+    assert row["planner_status"] in {"solved", "timeout", "unreachable"} and "planner_time_s" in row
+
+
+# -- torch threads -----------------------------------------------------------------------------------------
+@pytest.fixture
+def torch_threads():
+    torch = pytest.importorskip("torch")
+    before = torch.get_num_threads()
+    yield torch
+    torch.set_num_threads(before)
+
+
+def test_a_saved_model_is_evaluated_with_one_torch_thread_unless_told(tmp_path, torch_threads):
+    from stable_baselines3 import PPO
+
+    path = _tiny_model(PPO, OBS_DIM, 2, tmp_path / "ppo.zip")
+    args = ["--policy", str(path), "--max-cycles", "1", "--backend", "kinematic", "--no-picture"]
+    torch_threads.set_num_threads(2)
+    evaluate_command(args, out=lambda _: None)
+    assert torch_threads.get_num_threads() == 1
+    evaluate_command(args + ["--torch-threads", "2", "--json", str(tmp_path / "t.json")], out=lambda _: None)
+    assert torch_threads.get_num_threads() == 2
+    assert json.loads((tmp_path / "t.json").read_text())["meta"]["torch_threads"] == 2
+
+
+# -- failed and interrupted runs ---------------------------------------------------------------------------
+def _failing_run_episode(monkeypatch, failing_seed, error):
+    real = evaluate.run_episode
+
+    def run_episode(env, policy, seed, **kwargs):
+        if seed == failing_seed:
+            raise error
+        return real(env, policy, seed, **kwargs)
+
+    monkeypatch.setattr(evaluate, "run_episode", run_episode)
+
+
+@pytest.mark.parametrize(
+    ("error", "code", "says"),
+    [(RuntimeError("solver\nexploded"), 1, "RuntimeError: solver exploded"), (KeyboardInterrupt(), 130, "interrupted")],
+)
+def test_a_run_that_stops_early_leaves_json_marked_incomplete_and_no_csv(
+    tmp_path, monkeypatch, capsys, error, code, says
+):
+    out_json, out_csv = tmp_path / "o.json", tmp_path / "o.csv"
+    out_json.write_text('{"complete": true}')  # an earlier run's file must not survive as if it were this run's
+    _failing_run_episode(monkeypatch, 12, error)
+    args = ["--scenario", "random_reach", "--backend", "kinematic", "--max-cycles", "2", "--episodes", "4"]
+    args += ["--seed", "10", "--json", str(out_json), "--csv", str(out_csv), "--no-progress"]
+    with pytest.raises(SystemExit) as raised:
+        evaluate_command(args, out=lambda _: None)
+    assert raised.value.code == code
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("mdc-eval: error: ") and says in err
+    assert "seed 12" in err and "2 finished" in err and "incomplete" in err
+    data = json.loads(out_json.read_text())
+    assert data["complete"] is False and says in data["error"] and data["failed_seed"] == 12
+    assert [row["seed"] for row in data["episodes"]] == [10, 11] and data["summary"]["episodes"] == 2
+    assert not out_csv.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.json"]  # no temporary files left
+
+
+def test_a_failed_write_keeps_the_previous_file_and_leaves_no_temporary(tmp_path, monkeypatch):
+    path = tmp_path / "o.json"
+    write_json(path, {"run": 1}, [_result()])
+    before = path.read_text()
+
+    def broken_replace(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(evaluate.os, "replace", broken_replace)
+    with pytest.raises(OSError, match="disk full"):
+        write_json(path, {"run": 2}, [_result(), _result(seed=1)])
+    assert path.read_text() == before and [p.name for p in tmp_path.iterdir()] == ["o.json"]
+
+
+def test_outputs_that_cannot_be_written_are_rejected_before_the_run(capsys, tmp_path):
+    _usage_error(capsys, ["--json", str(tmp_path)], "--json", "directory")
+    same = str(tmp_path / "o.txt")
+    _usage_error(capsys, ["--json", same, "--csv", same], "--json and --csv")
 
 
 @pytest.mark.slow
