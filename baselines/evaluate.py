@@ -908,6 +908,65 @@ def _seeds(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[in
     return seeds[: args.episodes]
 
 
+def _recorded_fingerprints(path: Path) -> dict[int, str]:
+    """``{seed: fingerprint}`` of a verified set's ``episodes`` records (``{}`` for a plain list)."""
+    data = json.loads(path.read_text())
+    records = data.get("episodes") if isinstance(data, dict) else None
+    if not isinstance(records, list):
+        return {}
+    return {
+        int(r["seed"]): str(r["fingerprint"])
+        for r in records
+        if isinstance(r, dict) and isinstance(r.get("seed"), int) and "fingerprint" in r
+    }
+
+
+def _changed_episodes(
+    scenario: str, env_kwargs: Mapping[str, Any], fingerprints: Mapping[int, str], seeds: Sequence[int]
+) -> list[int] | None:
+    """Seeds whose episode (start pose, goal, obstacles) is no longer the one the verified set recorded.
+
+    Env arguments (a control period, a module radius) or a changed scenario can draw other
+    episodes from the same seeds, and those were never verified. ``None`` when the
+    fingerprint function (``baselines.solvable``) is not available.
+    """
+    try:
+        from baselines.solvable import episode_fingerprint
+    except ImportError:
+        return None
+    # Sampling does not depend on the physics: a kinematic env draws the same episodes, cheaply.
+    kwargs = {k: v for k, v in env_kwargs.items() if k != "render_mode"}
+    probe = make_env(scenario, {**kwargs, "backend": "kinematic"})
+    try:
+        changed = []
+        for seed in seeds:
+            if seed in fingerprints:
+                probe.reset(seed=seed)
+                if episode_fingerprint(probe.episode) != fingerprints[seed]:
+                    changed.append(seed)
+        return changed
+    finally:
+        probe.close()
+
+
+def _check_seeds_file_episodes(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, env_kwargs: Mapping[str, Any], seeds: Sequence[int]
+) -> int:
+    """Refuse a verified set whose seeds now draw other episodes; returns how many seeds were checked."""
+    if args.seeds_file is None:
+        return 0
+    fingerprints = _recorded_fingerprints(args.seeds_file)
+    changed = _changed_episodes(args.scenario, env_kwargs, fingerprints, seeds) if fingerprints else None
+    if changed:
+        shown = ", ".join(map(str, changed[:5])) + (", …" if len(changed) > 5 else "")
+        parser.error(
+            f"--seeds-file {args.seeds_file}: {len(changed)} of {len(seeds)} seeds draw other episodes than the "
+            f"verified ones (seeds {shown}; env arguments or the scenario changed): verify them again, "
+            "or pass a plain JSON list to run these seeds anyway"
+        )
+    return 0 if changed is None else sum(seed in fingerprints for seed in seeds)
+
+
 def _policy(parser: argparse.ArgumentParser, args: argparse.Namespace, config: MDCConfig | None) -> tuple[Any, str]:
     """The policy and its label in tables and rows."""
     budget = DEFAULT_PLANNER_TIME_BUDGET_S if args.planner_time_budget is None else args.planner_time_budget
@@ -1064,7 +1123,14 @@ def evaluate_command(argv: Sequence[str] | None = None, out: Callable[[str], Non
     _check_outputs(parser, args)
     env_kwargs = _env_kwargs(parser, args)
     env = _make_checked_env(parser, args.scenario, env_kwargs)
+    try:
+        checked = _check_seeds_file_episodes(parser, args, env_kwargs, seeds)
+    except BaseException:
+        env.close()
+        raise
     meta = _meta(argv, args, label, seeds, env, env_kwargs)
+    if args.seeds_file is not None:
+        meta["seeds_file_episodes_checked"] = checked
     results = _run(args, env, policy, label, seeds, meta)
     if len(results) <= 10:
         for result in results:

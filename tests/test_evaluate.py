@@ -29,7 +29,7 @@ from baselines.evaluate import (
 from baselines.mdc import MDCController
 from baselines.reference import DLSController, ZeroPolicy
 from mdc_env.arm import SIMULATION_MODULE
-from mdc_env.env import OBS_DIM
+from mdc_env.env import OBS_DIM, ModularArmEnv
 
 
 def test_metrics_of_a_successful_episode_are_consistent(make_env):
@@ -391,6 +391,34 @@ def test_seeds_file_runs_exactly_the_listed_seeds(tmp_path):
     plain.write_text("[4, 2, 8]")
     results = evaluate_command(args + ["--seeds-file", str(plain), "--episodes", "2"], out=lambda _: None)
     assert [r.seed for r in results] == [4, 2]
+
+
+def _verified_set(path, scenario, seeds, **env_kwargs):
+    """A verified-set file as baselines.solvable writes it: seeds with their episodes' fingerprints."""
+    from baselines.solvable import episode_fingerprint
+
+    env = ModularArmEnv(scenario, backend="kinematic", **env_kwargs)
+    records = []
+    for seed in seeds:
+        env.reset(seed=seed)
+        records.append({"seed": seed, "fingerprint": episode_fingerprint(env.episode), "verified": True})
+    env.close()
+    path.write_text(json.dumps({"scenario": scenario, "verified_seeds": list(seeds), "episodes": records}))
+    return path
+
+
+def test_verified_seeds_run_when_they_still_draw_the_verified_episodes(tmp_path):
+    path = _verified_set(tmp_path / "v.json", "blocking_bars", [10000, 10001])
+    args = ["--scenario", "blocking_bars", "--backend", "kinematic", "--max-cycles", "2", "--no-progress"]
+    args += ["--seeds-file", str(path), "--json", str(tmp_path / "o.json")]
+    assert [r.seed for r in evaluate_command(args, out=lambda _: None)] == [10000, 10001]
+    assert json.loads((tmp_path / "o.json").read_text())["meta"]["seeds_file_episodes_checked"] == 2
+
+
+def test_verified_seeds_that_now_draw_other_episodes_are_refused(capsys, tmp_path):
+    path = _verified_set(tmp_path / "v.json", "blocking_bars", [10000, 10001])
+    args = ["--scenario", "blocking_bars", "--seeds-file", str(path), "--env-kwargs", "num_modules=7"]
+    _usage_error(capsys, args, "--seeds-file", "2 of 2 seeds draw other episodes")
 
 
 @pytest.mark.parametrize(
