@@ -578,7 +578,7 @@ class PlannerController:
         if path is None:
             remaining = self.time_budget_s - (ik_done - started)
             seed = int(ompl_seed.generate_state(1)[0]) or 1  # OMPL takes no seed 0
-            path = _rrt_connect(checker, start, goals, remaining, seed) if remaining > 0.0 else None
+            path = _rrt_connect(checker, start, goals, remaining, seed)  # none left: OMPL times out at once
         info["planner_search_time_s"] = time.perf_counter() - ik_done
         if path is None:
             return "timeout", None

@@ -134,17 +134,25 @@ def summarize(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     }
 
 
-def _source_revision() -> str | None:
-    """The git commit of this tree, with ``+dirty`` when ``mdc_env`` or ``baselines`` has local changes."""
+#: Files whose local changes could change what this command measures.
+_MEASURING_SOURCES = ("mdc_env", "baselines/planner.py", "baselines/solvable.py", "baselines/evaluate.py")
+
+
+def _source_revision() -> dict[str, Any] | None:
+    """The git commit of this tree and the measuring sources with uncommitted changes, if git can say."""
     root = Path(__file__).resolve().parent.parent
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "mdc_env", "baselines"], cwd=root, capture_output=True, text=True
+        changed = subprocess.run(
+            ["git", "status", "--porcelain", "--", *_MEASURING_SOURCES],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
         )
     except (OSError, subprocess.CalledProcessError):
         return None
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    return {"commit": head.stdout.strip(), "uncommitted": [line[3:] for line in changed.stdout.splitlines()]}
 
 
 def load_verified_seeds(path: str | Path) -> list[int]:
@@ -220,7 +228,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "sweep_resolution_m": SWEEP_RESOLUTION_M,
             "seed": None,
         },
-        "source_revision": _source_revision(),
+        "source": _source_revision(),
         "seeds": [seeds[0], seeds[-1]],
         "wall_time_s": round(time.perf_counter() - started, 1),
         **summary,
