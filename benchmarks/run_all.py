@@ -1,6 +1,7 @@
 """Run every performance benchmark in turn and print their tables (what docs/performance.md shows).
 
-Run: ``python -m benchmarks.run_all`` (about a minute on 2 cores). Each benchmark
+Run: ``python -m benchmarks.run_all`` (a few minutes on 2 cores, most of them the contact
+agreement's MDC episodes on both backends). Each benchmark
 is a separate process (``python -m benchmarks.<name>``); PyBullet's own console
 chatter is filtered out.
 """
@@ -19,6 +20,7 @@ BENCHMARKS = (
     "kinematic_vs_pybullet",
     "physics_settings",
     "reset_cost",
+    "contact_agreement",
 )
 _CHATTER = ("argv[", "PyBullet: Constraint Solver", "switched solver", "pybullet build time", "Warning: ")
 
