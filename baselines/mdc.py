@@ -62,13 +62,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from baselines.chain import ChainConfig, Constraint, chain_rates, own_constraint, relay_constraints
+from baselines.module_frames import closest_axis_point, relay_request, repel_direction, theta_y_axis
 from mdc_env.env import OBS, OBS_DIM
-from mdc_env.kinematics import module_rotation
 
 __all__ = [
     "AVOIDANCE_MODES",
@@ -81,11 +82,12 @@ __all__ = [
     "paper_rotational_goal",
     "relay_request",
     "repel_direction",
+    "theta_y_axis",
     "time_constant",
     "wrap_angle",
 ]
 
-AVOIDANCE_MODES = ("off", "literal", "repel")
+AVOIDANCE_MODES = ("off", "literal", "repel", "chain")
 
 #: Multiply the paper's (eq. 4, eq. 5) by this to get (Δθx, Δθy) in this project's frames.
 JOINT_SIGN = np.array([-1.0, 1.0])
@@ -135,38 +137,6 @@ def time_constant(hops: np.ndarray | float, tau_end_effector: float, growth: flo
     return tau_end_effector * growth ** np.asarray(hops, dtype=float)
 
 
-def _theta_y_axis(theta_x: np.ndarray) -> np.ndarray:
-    """The θy joint axis in the module frame: ``Rx(−θx) · ŷ = (0, cos θx, −sin θx)``."""
-    theta_x = np.asarray(theta_x, dtype=float)
-    return np.stack([np.zeros_like(theta_x), np.cos(theta_x), -np.sin(theta_x)], axis=-1)
-
-
-def repel_direction(arm_point: np.ndarray, obstacle_point: np.ndarray, theta_x: np.ndarray | float) -> np.ndarray:
-    """Unit joint-rate direction ``(θx, θy)`` that moves ``arm_point`` away from ``obstacle_point`` fastest.
-
-    Both points are in the module frame (m), the module's joint at the origin. A point
-    fixed in the frame moves by ``x̂ × a`` per unit θx and by ``u_y × a`` per unit θy
-    (``u_y`` from :func:`_theta_y_axis`); the rates are the gradient of the distance,
-    ``(d̂ · (x̂ × a), d̂ · (u_y × a))``, normalised. Zero when the point cannot be moved
-    (it lies on the joint) or when it coincides with the obstacle point.
-    """
-    a = np.asarray(arm_point, dtype=float)
-    away = a - np.asarray(obstacle_point, dtype=float)
-    norm = np.linalg.norm(away, axis=-1, keepdims=True)
-    away = np.where(norm > 1e-9, away / np.maximum(norm, 1e-9), 0.0)
-    x_axis = np.broadcast_to(np.array([1.0, 0.0, 0.0]), a.shape)
-    y_axis = np.broadcast_to(_theta_y_axis(theta_x), a.shape)
-    grad = np.stack([np.sum(away * np.cross(x_axis, a), axis=-1), np.sum(away * np.cross(y_axis, a), axis=-1)], axis=-1)
-    g = np.linalg.norm(grad, axis=-1, keepdims=True)
-    return np.where(g > 1e-9, grad / np.maximum(g, 1e-9), 0.0)
-
-
-def closest_axis_point(obstacle_point: np.ndarray, link_length: float) -> np.ndarray:
-    """The point of the module's link axis ``[0, l]·ẑ`` nearest to a sensed point (module frame, m)."""
-    s = float(np.clip(obstacle_point[2], 0.0, link_length))
-    return np.array([0.0, 0.0, s])
-
-
 # -- broadcast messages ------------------------------------------------------------------------
 @dataclass(frozen=True)
 class AvoidanceRequest:
@@ -184,19 +154,6 @@ class AvoidanceRequest:
     hops_left: int
 
 
-def relay_request(
-    arm_point: np.ndarray, obstacle_point: np.ndarray, sender_angles: np.ndarray, receiver_length: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Map two points from the sender's frame into its base-side neighbour's frame (eqs. 2-3).
-
-    ``^{i-1}p = Trans(0, 0, l_{i-1}) · Ry(θy_i) · Rx(θx_i) · ^ip``: the sender's joint angles
-    travel with the message, the receiver knows its own length ``l_{i-1}``.
-    """
-    rot = module_rotation(np.asarray(sender_angles, dtype=float))
-    offset = np.array([0.0, 0.0, receiver_length])
-    return rot @ arm_point + offset, rot @ obstacle_point + offset
-
-
 # -- the controller ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class MDCConfig:
@@ -206,7 +163,8 @@ class MDCConfig:
     ``tau_growth``: factor per hop towards the base (paper: 1.2);
     ``rated_speed`` (rad/s): the module's rated joint speed, used to turn rad/s into the
     env's fraction-of-max-velocity action (paper Table 1: 40°/s);
-    ``avoidance``: ``"off"``, ``"literal"`` (eq. 10) or ``"repel"`` (prose);
+    ``avoidance``: ``"off"``, ``"literal"`` (eq. 10), ``"repel"`` (prose) or ``"chain"``
+    (constraint messages along the arm, :mod:`baselines.chain`; parameters in ``chain``);
     ``repel_speed``: repel rate as a fraction of the rated speed;
     ``broadcast``: relay avoidance to base-side modules (only with ``"repel"``);
     ``broadcast_depth``: hops a request travels; ``broadcast_distance`` (m) and
@@ -222,6 +180,7 @@ class MDCConfig:
     broadcast_depth: int = 2
     broadcast_distance: float = 0.025
     broadcast_lever: float = 0.3
+    chain: ChainConfig = field(default_factory=ChainConfig)
 
     def __post_init__(self) -> None:
         if self.avoidance not in AVOIDANCE_MODES:
@@ -234,6 +193,8 @@ class MDCConfig:
             raise ValueError("broadcast=True needs avoidance='repel' (the relayed request is a repel motion)")
         if int(self.broadcast_depth) < 1:
             raise ValueError(f"broadcast_depth must be at least 1, got {self.broadcast_depth!r}")
+        if not isinstance(self.chain, ChainConfig):
+            raise TypeError(f"MDCConfig.chain must be a ChainConfig, got {self.chain!r}")
 
 
 class MDCController:
@@ -338,6 +299,8 @@ class MDCController:
         information flow). A module's base-side neighbour is the one whose observed hop
         count is one larger: that is how the modules are wired, no global index is used.
         """
+        if self.config.avoidance == "chain":
+            return self._chain_act(observations)
         if not self.config.broadcast:
             return {agent: self.module_action(obs)[0].astype(np.float32) for agent, obs in observations.items()}
         by_hops = sorted(observations, key=lambda a: float(observations[a][OBS["hops_to_end_effector"]][0]))
@@ -348,6 +311,51 @@ class MDCController:
             actions[agent] = action.astype(np.float32)
             inbox = tuple(outgoing)  # the wire to the next module towards the base
         return actions
+
+    def _chain_act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The chain avoider: constraints travel from the end effector towards the base, one hop per module."""
+        by_hops = sorted(observations, key=lambda a: float(observations[a][OBS["hops_to_end_effector"]][0]))
+        actions: dict[str, np.ndarray] = {}
+        wire: tuple[tuple[Constraint, ...], np.ndarray] | None = None  # (constraints, sender angles)
+        for agent in by_hops:
+            action, wire = self.chain_module_action(observations[agent], wire)
+            actions[agent] = action.astype(np.float32)
+        return actions
+
+    def chain_module_action(
+        self, obs: np.ndarray, received: tuple[tuple[Constraint, ...], np.ndarray] | None = None
+    ) -> tuple[np.ndarray, tuple[tuple[Constraint, ...], np.ndarray] | None]:
+        """One module of the chain avoider: its action and the message for its base-side neighbour.
+
+        ``received`` is the end-effector-side neighbour's message: its constraints in *its* frame and
+        its joint angles (eqs. 2-3: this module maps them with its own link length). The message
+        sent on is this module's constraints in its own frame and its angles. A failed module neither
+        moves nor relays.
+        """
+        obs = np.asarray(obs, dtype=float)
+        if obs.shape != (OBS_DIM,):
+            raise ValueError(f"a module observation has shape ({OBS_DIM},), got {obs.shape}")
+        if obs[OBS["healthy"]][0] < 0.5:
+            return np.zeros(2), None
+        cfg = self.config
+        length = float(obs[OBS["link_length"]][0])
+        angles = obs[OBS["joint_angles"]]
+        held = [] if received is None else list(relay_constraints(received[0], received[1], length))
+        if obs[OBS["proximity"]][0] > 0.5:
+            point = obs[OBS["obstacle_point"]]
+            held.append(own_constraint(point, float(obs[OBS["obstacle_distance"]][0]), length, cfg.chain.depth))
+        lever = max(float(np.linalg.norm(obs[OBS["ee_position"]])), length)
+        rates = chain_rates(
+            self.goal_rates(obs),
+            held,
+            float(angles[0]),
+            cfg.rated_speed,
+            cfg.chain,
+            lever,
+            obs[OBS["joint_velocities"]],
+        )
+        action = np.minimum(np.maximum(rates / cfg.rated_speed, -1.0), 1.0)
+        return action, ((tuple(held), angles.copy()) if held else None)
 
     def reset(self, env: Any = None, seed: int | None = None) -> None:
         """Nothing to reset: MDC keeps no state between steps."""
