@@ -56,7 +56,9 @@ class ChainConfig:
     ``cruise_speed``: cap on every joint rate as a fraction of the rated speed; ``link_speed`` (m/s):
     cap on how fast the module's own joints may move the farthest point it carries (its rate is
     capped at ``link_speed / lever``), so that N modules together stay slow enough to stop inside
-    the shell; ``goal_gain``: multiplies MDC's goal rates (a shorter first-order time constant);
+    the shell; ``step_gain``: the share of the end-effector module's rotational goal closed per control
+    step (MDC's first-order response is made this fast: τ_EE = control period / step_gain, towards the
+    base ×1.2 per hop as in MDC; a module knows its own control period);
     ``slow_distance``/``stop_distance``: the governor scales goal seeking from 1 down to
     ``min_speed`` between them; ``repel_distance``: where repulsion starts; ``repel_speed``:
     repulsion rate at ``stop_distance`` (fraction of the rated speed); ``detour``: fraction of a
@@ -66,14 +68,14 @@ class ChainConfig:
     """
 
     cruise_speed: float = 1.0
-    link_speed: float = 0.1
-    goal_gain: float = 1.0
+    link_speed: float = 0.09
+    step_gain: float = 0.5
     slow_distance: float = 0.05
     stop_distance: float = 0.022
     min_speed: float = 0.15
     repel_distance: float = 0.04
     repel_speed: float = 0.6
-    detour: float = 1.0
+    detour: float = 1.5
     detour_fade: float = 0.05
     depth: int | None = None
 
@@ -81,7 +83,7 @@ class ChainConfig:
         for name in (
             "cruise_speed",
             "link_speed",
-            "goal_gain",
+            "step_gain",
             "slow_distance",
             "stop_distance",
             "min_speed",
@@ -148,14 +150,15 @@ def chain_rates(
     velocity: np.ndarray | None = None,
     goal_distance: float = math.inf,
 ) -> np.ndarray:
-    """One module's joint rates (rad/s) from its MDC goal rates, the constraints it holds and its
+    """One module's joint rates (rad/s) from its MDC goal rates (rad/s, at the chain's time constant),
+    the constraints it holds and its
     ``lever`` (m, how far the farthest point it carries is from its joint, e.g. ``|^iP_a|``) and its
     measured joint ``velocity`` (rad/s); ``goal_distance`` (m, end effector to goal, ``|^iP_d − ^iP_a|``)
     fades the detour out near the goal, where sliding round would only orbit it."""
     cap = config.cruise_speed * rated
     if lever > 0.0:
         cap = min(cap, config.link_speed / lever)
-    rates = _clip_norm(config.goal_gain * np.asarray(goal_rates, dtype=float), cap)
+    rates = _clip_norm(np.asarray(goal_rates, dtype=float), cap)
     if not constraints:
         return rates
     gradients = [distance_gradient(c.arm_point, c.obstacle_point, theta_x) for c in constraints]

@@ -89,6 +89,9 @@ __all__ = [
 
 AVOIDANCE_MODES = ("off", "literal", "repel", "chain")
 
+#: Control period (s) the chain avoider assumes until ``reset(env)`` gives it the env's.
+DEFAULT_CONTROL_DT = 0.1
+
 #: Multiply the paper's (eq. 4, eq. 5) by this to get (Δθx, Δθy) in this project's frames.
 JOINT_SIGN = np.array([-1.0, 1.0])
 
@@ -212,6 +215,7 @@ class MDCController:
     def __init__(self, config: MDCConfig | None = None, **overrides: Any) -> None:
         base = config or MDCConfig()
         self.config = replace(base, **overrides) if overrides else base
+        self._control_dt = DEFAULT_CONTROL_DT  # the chain avoider's clock; reset(env) reads the env's
 
     # -- one module -----------------------------------------------------------------------------
     def goal_rates(self, obs: np.ndarray) -> np.ndarray:
@@ -345,8 +349,9 @@ class MDCController:
             point = obs[OBS["obstacle_point"]]
             held.append(own_constraint(point, float(obs[OBS["obstacle_distance"]][0]), length, cfg.chain.depth))
         lever = max(float(np.linalg.norm(obs[OBS["ee_position"]])), length)
+        gain = cfg.chain.step_gain * cfg.tau_end_effector / self._control_dt  # τ_EE = control period / step_gain
         rates = chain_rates(
-            self.goal_rates(obs),
+            gain * self.goal_rates(obs),
             held,
             float(angles[0]),
             cfg.rated_speed,
@@ -358,4 +363,7 @@ class MDCController:
         return action, ((tuple(held), angles.copy()) if held else None)
 
     def reset(self, env: Any = None, seed: int | None = None) -> None:
-        """Nothing to reset: MDC keeps no state between steps."""
+        """MDC keeps no state between steps; the chain avoider reads the env's control period (its clock)."""
+        control_dt = getattr(getattr(env, "parallel", env), "control_dt", None)
+        if control_dt is not None:
+            self._control_dt = float(control_dt)
