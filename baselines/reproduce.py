@@ -37,9 +37,9 @@ from baselines.evaluate import (
     write_figures,
 )
 from baselines.mdc import MDCConfig, MDCController
+from baselines.obstacle_benchmark import obstacle_section
 from baselines.plotting import plot_summary
 from baselines.reference import DLSController
-from mdc_env.arm import SIMULATION_MODULE
 
 __all__ = ["MDC_VARIANTS", "reproduce_command"]
 
@@ -52,10 +52,8 @@ MDC_VARIANTS: tuple[tuple[str, MDCConfig], ...] = (
     ("mdc avoidance=repel (default)", MDCConfig(avoidance="repel")),
     ("mdc repel + broadcast (2 hops)", MDCConfig(avoidance="repel", broadcast=True, broadcast_depth=2)),
     ("mdc repel + broadcast (to the base)", MDCConfig(avoidance="repel", broadcast=True, broadcast_depth=5)),
+    ("mdc avoidance=chain", MDCConfig(avoidance="chain")),
 )
-
-#: Sensor shell radius (m) of the "is the shell the limit?" rows (the paper's is 0.05 m).
-WIDE_SHELL = 0.15
 
 TAU_SWEEP = (0.1, 0.25, 0.5, 1.0)
 GROWTH_SWEEP = (1.0, 1.2)
@@ -92,24 +90,18 @@ def _paper_section(out: Path, log) -> tuple[str, list[dict[str, Any]]]:
 
 
 def _benchmark_section(episodes: int, seed: int, progress: bool) -> tuple[str, list[dict[str, Any]]]:
-    runs: list[tuple[str, Any, str, dict[str, Any]]] = [
-        ("mdc", MDCController(), "random_reach", {}),
-        ("dls", DLSController(), "random_reach", {}),
+    """Reaching without obstacles: MDC, the chain avoider (it must not give up reaching) and DLS."""
+    runs: list[tuple[str, Any]] = [
+        ("mdc", MDCController()),
+        ("mdc avoidance=chain", MDCController(avoidance="chain")),
+        ("dls", DLSController()),
     ]
-    runs += [(label, MDCController(config), "blocking_bars", {}) for label, config in MDC_VARIANTS]
-    runs.append(("dls", DLSController(), "blocking_bars", {}))
-    # Is the 50 mm proximity shell the limit? The same arm with a 3x larger shell.
-    wide = {"module": SIMULATION_MODULE.with_changes(sensor_range=WIDE_SHELL)}
-    shell = f", {WIDE_SHELL * 1000:.0f} mm shell"
-    runs.append(("mdc avoidance=repel" + shell, MDCController(), "blocking_bars", wide))
-    runs.append(("mdc repel + broadcast (2 hops)" + shell, MDCController(broadcast=True), "blocking_bars", wide))
     rows, records, misses = [], [], []
-    for label, policy, scenario, env_kwargs in runs:
-        results = run_episodes(policy, scenario, episodes, seed, label=label, progress=progress, env_kwargs=env_kwargs)
-        rows.append(table_row(label, scenario, aggregate(results)))
-        records.append(_record(label, scenario, results))
-        if scenario == "random_reach":
-            misses.append(_misses(label, results))
+    for label, policy in runs:
+        results = run_episodes(policy, "random_reach", episodes, seed, label=label, progress=progress)
+        rows.append(table_row(label, "random_reach", aggregate(results)))
+        records.append(_record(label, "random_reach", results))
+        misses.append(_misses(label, results))
     return format_table(rows, markdown=True) + "\n\n" + "\n".join(misses), records
 
 
@@ -180,6 +172,11 @@ def reproduce_command(argv: Sequence[str] | None = None, log=print) -> dict[str,
     parser.add_argument("--seed", type=int, default=0, help="first reset seed of the benchmark")
     parser.add_argument("--skip-benchmark", action="store_true", help="only the paper scenarios")
     parser.add_argument("--skip-sweep", action="store_true", help="no τ sweep")
+    parser.add_argument("--skip-obstacles", action="store_true", help="no obstacle benchmark")
+    parser.add_argument(
+        "--obstacle-episodes", type=int, default=None, help="first N verified seeds per obstacle scenario (default all)"
+    )
+    parser.add_argument("--jobs", type=int, default=1, help="obstacle rows evaluated in parallel processes")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -204,6 +201,16 @@ def reproduce_command(argv: Sequence[str] | None = None, log=print) -> dict[str,
         table, data["benchmark"] = _benchmark_section(args.episodes, args.seed, not args.no_progress)
         sections += [f"## Benchmark ({args.episodes} episodes, seeds {args.seed}–{args.seed + args.episodes - 1})\n"]
         sections += [table + "\n"]
+    if not args.skip_obstacles:
+        table, data["obstacles"] = obstacle_section(args.obstacle_episodes, args.jobs, log)
+        sections += [
+            "## Obstacles (the planner-verified episodes, PyBullet, 0.05 s control period)\n",
+            "Every controller on the same seeds: those of `docs/obstacles/*_verified.json`, episodes the "
+            "planner solved and drove to the goal without contact. All sampled episodes were solvable, so "
+            "'success w/o contact' is the share over all episodes and over the solvable ones alike. The chain "
+            "avoider was tuned on `blocking_bars` seeds 0-99 and 1000-1099.\n",
+            table,
+        ]
     if not args.skip_sweep:
         table, data["tau_sweep"] = _tau_section(args.sweep_episodes, args.seed)
         sections += [

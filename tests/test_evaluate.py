@@ -611,7 +611,8 @@ def test_outputs_that_cannot_be_written_are_rejected_before_the_run(capsys, tmp_
 def test_reproduce_writes_the_paper_figures_and_table(tmp_path):
     from baselines.reproduce import reproduce_command
 
-    data = reproduce_command(["--out", str(tmp_path), "--skip-benchmark", "--skip-sweep"], log=lambda _: None)
+    args = ["--out", str(tmp_path), "--skip-benchmark", "--skip-sweep", "--skip-obstacles"]
+    data = reproduce_command(args, log=lambda _: None)
     text = (tmp_path / "results.md").read_text()
     for scenario in ("paper_reach", "paper_long_third_link", "paper_link_failure", "paper_two_bars"):
         assert (tmp_path / f"mdc_{scenario}_path.png").stat().st_size > 20_000
