@@ -3,13 +3,17 @@
 Writes into ``--out`` (default ``docs/results``):
 
 * ``mdc_<scenario>.png`` (+ ``_path``, ``_angles``, ``_end_effector``) for ``paper_reach``,
-  ``paper_long_third_link``, ``paper_link_failure`` and ``paper_two_bars`` (figs. 4-7),
-  ``mdc_paper_two_bars.gif``, and ``mdc-off_blocking_bars_seed0.png`` /
-  ``mdc-repel-broadcast_blocking_bars_seed0.png`` (one blocking_bars episode without and with avoidance);
+  ``paper_long_third_link``, ``paper_link_failure``, ``paper_two_bars`` and
+  ``paper_two_bars_clear`` (figs. 4-7), the chain avoider's ``mdc-chain_paper_two_bars*``
+  (with ``_proximity``: which modules' sensors fired, when), ``mdc_paper_two_bars.gif`` and
+  ``mdc-chain_paper_two_bars.gif``, and ``mdc-off`` / ``mdc-repel-broadcast`` / ``mdc-chain``
+  ``_blocking_bars_seed0.png`` (one blocking_bars episode without and with avoidance);
 * ``results.md``: the paper table (one deterministic episode per scenario, seed 0, every
-  avoidance variant on ``paper_two_bars``), the benchmark (``--episodes`` seeded episodes of
-  MDC and DLS on ``random_reach`` and of every MDC avoidance variant and DLS on
-  ``blocking_bars``) and the τ sweep behind MDC's default time constants;
+  avoidance variant on ``paper_two_bars``), the reaching benchmark (``--episodes`` seeded
+  ``random_reach`` episodes of MDC, the chain avoider and DLS), the obstacle benchmark
+  (:mod:`baselines.obstacle_benchmark`: every controller on the planner-verified
+  ``blocking_bars`` and ``random_obstacles`` seeds) and the τ sweep behind MDC's default time
+  constants;
 * ``results.json``: every summary and every per-episode row.
 
 Everything in those files comes from this command; re-run it after changing a controller.
@@ -80,12 +84,29 @@ def _paper_section(out: Path, log) -> tuple[str, list[dict[str, Any]]]:
             results = run_episodes(policy, scenario, 1, 0, label=label)
             rows.append(table_row(label, scenario, aggregate(results)))
             records.append(_record(label, scenario, results))
-    for stem, config in (("mdc-off", MDCConfig(avoidance="off")), ("mdc-repel-broadcast", MDCConfig(broadcast=True))):
+    pictures = (
+        ("mdc-off", MDCConfig(avoidance="off")),
+        ("mdc-repel-broadcast", MDCConfig(broadcast=True)),
+        ("mdc-chain", MDCConfig(avoidance="chain")),
+    )
+    for stem, config in pictures:
         traj = run_episodes(MDCController(config), "blocking_bars", 1, 0, label=stem, record_first=True)[0].trajectory
         assert traj is not None
         log(f"wrote {plot_summary(traj, out / f'{stem}_blocking_bars_seed0.png')}")
-    video, count = record_video(MDCController(), "paper_two_bars", 0, out / "mdc_paper_two_bars.gif", frame_every=2)
-    log(f"wrote {video} ({count} frames)")
+    chain = MDCController(avoidance="chain")
+    traj = run_episodes(chain, "paper_two_bars", 1, 0, label="mdc avoidance=chain", record_first=True)[0].trajectory
+    assert traj is not None
+    for path in write_figures(traj, out, "mdc-chain_paper_two_bars"):
+        log(f"wrote {path}")
+    for stem, policy in (("mdc", MDCController()), ("mdc-chain", chain)):
+        video, count = record_video(policy, "paper_two_bars", 0, out / f"{stem}_paper_two_bars.gif", frame_every=2)
+        log(f"wrote {video} ({count} frames)")
+    results = run_episodes(MDCController(), "paper_two_bars_clear", 1, 0, label="mdc", record_first=True)
+    rows.append(table_row("mdc", "paper_two_bars_clear", aggregate(results)))
+    records.append(_record("mdc", "paper_two_bars_clear", results))
+    assert results[0].trajectory is not None
+    for path in write_figures(results[0].trajectory, out, "mdc_paper_two_bars_clear"):
+        log(f"wrote {path}")
     return format_table(rows, markdown=True), records
 
 
