@@ -719,6 +719,587 @@ done:
     return result;
 }
 
+/* ---- contact sweep ---------------------------------------------------------------------------
+ * contact_sweep(rows (R,) int64, angles (B,N,2), velocities (B,N,2), locked (B,N) bool,
+ *               start pose and end pose: rotations (B,N,3,3), origins (B,N,3), end_effector (B,3),
+ *               axis_distance (B,N,M), axis_parameter (B,N,M), core_parameter (B,N,M) each,
+ *               lengths (N,), base_rotation (3,3), base_position (3,), link_radii (N,), joint_limit (N,),
+ *               max_velocity (N,), torque_cost (2N,), settings (11,), starts (B,M,3), directions (B,M,3),
+ *               obstacle_radii (B,M), valid (B,M) bool, angles_out (R,N,2), velocities_out (R,N,2),
+ *               touched_out (R,N,M) bool, constrained_out (R,) bool, waypoints_out (R,W,N,2) or None,
+ *               counts_out (R,) int64 or None)
+ * mdc_env.sim.kinematic.sweep_arm for the arms `rows` of a batch: the control step cut into sub-steps in
+ * which each link travels at most half its clearance (or the sub-step travel near obstacles), whose
+ * velocity gives way to the contacts (the torque-weighted least change, a small linear programme solved
+ * by a bounded primal simplex). The start and end poses are the batch's geometry now and at the
+ * commanded end of the step. settings: control_dt, contact margin, hold gap, sub-step travel, speed
+ * growth, path slack, most sub-steps, retries, infeasibility price, simplex pivots, simplex tolerance.
+ * Every step mirrors the reference, the same geometry code included, so the two agree to rounding. */
+typedef struct {
+    Py_ssize_t n, m, j;                   /* modules, obstacles, joints (2n) */
+    const double *len, *base_r, *base_p, *link_r, *limit, *vmax, *cost;
+    const double *starts, *dirs, *radii; /* this arm's obstacles */
+    const char *valid;
+    double dt, margin, hold, travel, growth, slack, infeasible, tolerance;
+    int max_substeps, max_retries, pivots;
+} SweepArm;
+
+/* Frames and surface gaps (link surface to obstacle surface) of one pose. */
+typedef struct {
+    double *rot, *org, ee[3], *dist, *s, *t, *gap;
+} SweepPose;
+
+/* Work arrays of one call, sized for its arm (one allocation). */
+typedef struct {
+    SweepPose pose, next;
+    double *q, *q_new, *v_sub, *pace, *low, *high, *speed, *allow, *chord, *spin, *total, *offset;
+    double *rates, *g, *threshold, *required; /* candidate pairs: (P, J), (P,) ... */
+    Py_ssize_t *pair;                          /* candidate pair index i * m + k */
+    char *active, *forced, *deviated, *inside, *within;
+    /* give-way programme */
+    double *rows, *shortfall, *base, *below, *above, *change;
+    double *columns, *upper, *prices, *values, *matrix, *lu, *duals, *w, *rhs;
+    Py_ssize_t *basis, *order, *perm;
+    char *at_upper;
+    double *memory;
+} SweepWork;
+
+static void sweep_pose(const SweepArm *a, const double *q, SweepPose *p) {
+    frames_one(q, a->len, a->base_r, a->base_p, a->n, p->rot, p->org, p->ee);
+    segment_gaps_one(p->rot, p->org, a->len, a->n, a->starts, a->dirs, a->radii, a->valid, a->m, p->dist, p->s,
+                     p->t);
+    for (Py_ssize_t i = 0; i < a->n; i++)
+        for (Py_ssize_t k = 0; k < a->m; k++) p->gap[i * a->m + k] = p->dist[i * a->m + k] - a->link_r[i];
+}
+
+/* mdc_env.sim.kinematic._link_speeds: each link's faster end's speed (m/s) at joint velocities u into w->speed. */
+static void sweep_link_speeds(const SweepArm *a, SweepWork *w, const SweepPose *p, const double *u) {
+    const Py_ssize_t n = a->n;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        const double *r = p->rot + 9 * j, *parent = j ? p->rot + 9 * (j - 1) : a->base_r, *o = p->org + 3 * j;
+        double *spin = w->spin + 3 * j, *total = w->total + 3 * j, *offset = w->offset + 3 * j;
+        for (int c = 0; c < 3; c++) spin[c] = u[2 * j] * r[3 * c] + u[2 * j + 1] * parent[3 * c + 1];
+        const double cross[3] = {spin[1] * o[2] - spin[2] * o[1], spin[2] * o[0] - spin[0] * o[2],
+                                 spin[0] * o[1] - spin[1] * o[0]};
+        for (int c = 0; c < 3; c++) {
+            total[c] = j ? w->total[3 * (j - 1) + c] + spin[c] : spin[c];
+            offset[c] = j ? w->offset[3 * (j - 1) + c] + cross[c] : cross[c];
+        }
+    }
+    double previous = 0.0;
+    for (Py_ssize_t e = 0; e <= n; e++) {
+        const double *end = e < n ? p->org + 3 * e : p->ee;
+        const Py_ssize_t i = e < n ? e : n - 1;
+        const double *tw = w->total + 3 * i, *of = w->offset + 3 * i;
+        const double vel[3] = {tw[1] * end[2] - tw[2] * end[1] - of[0], tw[2] * end[0] - tw[0] * end[2] - of[1],
+                               tw[0] * end[1] - tw[1] * end[0] - of[2]};
+        const double speed = sqrt(vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2]);
+        if (e) w->speed[e - 1] = previous > speed ? previous : speed;
+        previous = speed;
+    }
+}
+
+/* mdc_env.sim.kinematic._chords between two poses into chord (n,). */
+static void sweep_chords(const SweepArm *a, const SweepPose *x, const SweepPose *y, double *chord) {
+    double previous = 0.0;
+    for (Py_ssize_t e = 0; e <= a->n; e++) {
+        const double *p = e < a->n ? x->org + 3 * e : x->ee, *q = e < a->n ? y->org + 3 * e : y->ee;
+        const double d[3] = {q[0] - p[0], q[1] - p[1], q[2] - p[2]};
+        const double moved = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+        if (e) chord[e - 1] = previous > moved ? previous : moved;
+        previous = moved;
+    }
+}
+
+/* mdc_env.sim.kinematic._path_clear for pair x (link x / m), given the chords. */
+static int sweep_pair_clear(const SweepArm *a, const SweepPose *x, const SweepPose *y, const double *chord,
+                            Py_ssize_t k) {
+    const double low = x->gap[k] < y->gap[k] ? x->gap[k] : y->gap[k];
+    return low - a->margin > a->slack * chord[k / a->m];
+}
+
+/* mdc_env.sim.kinematic.gap_rates of pair (link i, obstacle k) into row (J,). */
+static void sweep_gap_rates(const SweepArm *a, const SweepPose *p, Py_ssize_t i, Py_ssize_t k, double *row) {
+    const Py_ssize_t n = a->n, x = i * a->m + k;
+    const double *r = p->rot + 9 * i, *o = p->org + 3 * i, *st = a->starts + 3 * k, *d = a->dirs + 3 * k;
+    const double along = a->len[i] * p->s[x], t = p->t[x];
+    const double point[3] = {o[0] + r[2] * along, o[1] + r[5] * along, o[2] + r[8] * along};
+    double normal[3] = {point[0] - (st[0] + d[0] * t), point[1] - (st[1] + d[1] * t),
+                        point[2] - (st[2] + d[2] * t)};
+    double norm = sqrt(normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2]);
+    norm = norm > 1e-12 ? norm : 1e-12;
+    for (int c = 0; c < 3; c++) normal[c] /= norm;
+    for (Py_ssize_t jm = 0; jm < n; jm++) {
+        if (jm > i) {
+            row[2 * jm] = row[2 * jm + 1] = 0.0;
+            continue;
+        }
+        const double *rj = p->rot + 9 * jm, *oj = p->org + 3 * jm;
+        const double *parent = jm ? p->rot + 9 * (jm - 1) : a->base_r;
+        const double xa[3] = {rj[0], rj[3], rj[6]}, ya[3] = {parent[1], parent[4], parent[7]};
+        const double l[3] = {point[0] - oj[0], point[1] - oj[1], point[2] - oj[2]};
+        const double cx[3] = {xa[1] * l[2] - xa[2] * l[1], xa[2] * l[0] - xa[0] * l[2], xa[0] * l[1] - xa[1] * l[0]};
+        const double cy[3] = {ya[1] * l[2] - ya[2] * l[1], ya[2] * l[0] - ya[0] * l[2], ya[0] * l[1] - ya[1] * l[0]};
+        row[2 * jm] = normal[0] * cx[0] + normal[1] * cx[1] + normal[2] * cx[2];
+        row[2 * jm + 1] = normal[0] * cy[0] + normal[1] * cy[1] + normal[2] * cy[2];
+    }
+}
+
+/* Solve matrix x = rhs (k x k, row-major; transposed if `transpose`) by Gaussian elimination with
+ * partial pivoting; `lu` and `perm` are work space. Returns 0 if singular. */
+static int sweep_solve(Py_ssize_t k, const double *matrix, int transpose, const double *rhs, double *x, double *lu,
+                       Py_ssize_t *perm) {
+    for (Py_ssize_t r = 0; r < k; r++)
+        for (Py_ssize_t c = 0; c < k; c++) lu[r * k + c] = transpose ? matrix[c * k + r] : matrix[r * k + c];
+    for (Py_ssize_t r = 0; r < k; r++) x[r] = rhs[r], perm[r] = r;
+    for (Py_ssize_t c = 0; c < k; c++) {
+        Py_ssize_t best = c;
+        for (Py_ssize_t r = c + 1; r < k; r++)
+            if (fabs(lu[r * k + c]) > fabs(lu[best * k + c])) best = r;
+        if (lu[best * k + c] == 0.0) return 0;
+        if (best != c) {
+            for (Py_ssize_t q = 0; q < k; q++) {
+                const double tmp = lu[c * k + q];
+                lu[c * k + q] = lu[best * k + q], lu[best * k + q] = tmp;
+            }
+            const double tmp = x[c];
+            x[c] = x[best], x[best] = tmp;
+        }
+        for (Py_ssize_t r = c + 1; r < k; r++) {
+            const double f = lu[r * k + c] / lu[c * k + c];
+            if (f == 0.0) continue;
+            for (Py_ssize_t q = c; q < k; q++) lu[r * k + q] -= f * lu[c * k + q];
+            x[r] -= f * x[c];
+        }
+    }
+    for (Py_ssize_t r = k - 1; r >= 0; r--) {
+        double sum = x[r];
+        for (Py_ssize_t q = r + 1; q < k; q++) sum -= lu[r * k + q] * x[q];
+        x[r] = sum / lu[r * k + r];
+    }
+    return 1;
+}
+
+/* mdc_env.sim.kinematic._least_change: delta (J,) minimising sum cost |delta| with rows delta >= shortfall
+ * (K rows) and below <= delta <= above, by the same bounded primal simplex. */
+static void sweep_least_change(const SweepArm *a, SweepWork *w, Py_ssize_t kr, double *delta) {
+    const Py_ssize_t jn = a->j, nv = 2 * jn + 2 * kr;
+    double *col = w->columns, *upper = w->upper, *prices = w->prices, *values = w->values;
+    for (Py_ssize_t r = 0; r < kr; r++) {
+        const double sign = w->shortfall[r] >= 0.0 ? 1.0 : -1.0;
+        double *c = col + r * nv;
+        for (Py_ssize_t q = 0; q < jn; q++) c[q] = w->rows[r * jn + q] * sign, c[jn + q] = -w->rows[r * jn + q] * sign;
+        for (Py_ssize_t q = 0; q < kr; q++) c[2 * jn + q] = (q == r) ? -sign : 0.0, c[2 * jn + kr + q] = q == r;
+        upper[2 * jn + kr + r] = sign > 0.0 ? INFINITY : 0.0;
+        w->basis[r] = (sign > 0.0 ? 2 * jn + kr : 2 * jn) + r;
+    }
+    for (Py_ssize_t q = 0; q < jn; q++) {
+        upper[q] = w->above[q], upper[jn + q] = -w->below[q];
+        prices[q] = prices[jn + q] = a->cost[q];
+    }
+    for (Py_ssize_t q = 0; q < kr; q++) {
+        upper[2 * jn + q] = INFINITY;
+        prices[2 * jn + q] = 0.0, prices[2 * jn + kr + q] = a->infeasible;
+    }
+    for (Py_ssize_t q = 0; q < nv; q++) values[q] = 0.0, w->at_upper[q] = 0;
+    for (Py_ssize_t r = 0; r < kr; r++) values[w->basis[r]] = fabs(w->shortfall[r]);
+    for (int pivot = 0; pivot < a->pivots; pivot++) {
+        for (Py_ssize_t r = 0; r < kr; r++) {
+            for (Py_ssize_t c = 0; c < kr; c++) w->matrix[r * kr + c] = col[r * nv + w->basis[c]];
+            w->rhs[r] = prices[w->basis[r]];
+        }
+        if (!sweep_solve(kr, w->matrix, 1, w->rhs, w->duals, w->lu, w->perm)) break;
+        Py_ssize_t entering = -1;
+        double direction = 0.0;
+        for (Py_ssize_t q = 0; q < nv && entering < 0; q++) {
+            int basic = 0;
+            for (Py_ssize_t r = 0; r < kr; r++) basic |= w->basis[r] == q;
+            if (basic) continue;
+            double reduced = prices[q];
+            for (Py_ssize_t r = 0; r < kr; r++) reduced -= w->duals[r] * col[r * nv + q];
+            const double tol = a->tolerance * (1.0 + fabs(prices[q]));
+            if (!w->at_upper[q] && reduced < -tol && upper[q] > 0.0) entering = q, direction = 1.0;
+            else if (w->at_upper[q] && reduced > tol) entering = q, direction = -1.0;
+        }
+        if (entering < 0) break;
+        for (Py_ssize_t r = 0; r < kr; r++) w->rhs[r] = col[r * nv + entering];
+        if (!sweep_solve(kr, w->matrix, 0, w->rhs, w->w, w->lu, w->perm)) break;
+        for (Py_ssize_t r = 0; r < kr; r++) w->w[r] *= direction;
+        /* Rows in the order of their basic variable (Bland: among equal ratios the lowest leaves). */
+        for (Py_ssize_t r = 0; r < kr; r++) w->order[r] = r;
+        for (Py_ssize_t r = 1; r < kr; r++)
+            for (Py_ssize_t q = r; q > 0 && w->basis[w->order[q - 1]] > w->basis[w->order[q]]; q--) {
+                const Py_ssize_t tmp = w->order[q];
+                w->order[q] = w->order[q - 1], w->order[q - 1] = tmp;
+            }
+        double step = upper[entering];
+        Py_ssize_t leaving = -1;
+        int to_upper = 0;
+        for (Py_ssize_t o = 0; o < kr; o++) {
+            const Py_ssize_t r = w->order[o], var = w->basis[r];
+            double ratio;
+            int hits_upper;
+            if (w->w[r] > a->tolerance) ratio = values[var] / w->w[r], hits_upper = 0;
+            else if (w->w[r] < -a->tolerance && isfinite(upper[var]))
+                ratio = (upper[var] - values[var]) / -w->w[r], hits_upper = 1;
+            else continue;
+            if (ratio < step) step = ratio > 0.0 ? ratio : 0.0, leaving = r, to_upper = hits_upper;
+        }
+        for (Py_ssize_t r = 0; r < kr; r++) values[w->basis[r]] -= step * w->w[r];
+        values[entering] += direction * step;
+        if (leaving < 0) {
+            w->at_upper[entering] = direction > 0.0;
+            values[entering] = direction > 0.0 ? upper[entering] : 0.0;
+            continue;
+        }
+        const Py_ssize_t var = w->basis[leaving];
+        values[var] = to_upper ? upper[var] : 0.0;
+        w->at_upper[var] = (char)to_upper;
+        w->at_upper[entering] = 0;
+        w->basis[leaving] = entering;
+    }
+    for (Py_ssize_t q = 0; q < jn; q++) delta[q] = values[q] - values[jn + q];
+}
+
+/* mdc_env.sim.kinematic.give_way over the active candidate pairs into w->v_sub. */
+static void sweep_give_way(const SweepArm *a, SweepWork *w, const double *v, Py_ssize_t count) {
+    const Py_ssize_t jn = a->j;
+    Py_ssize_t kr = 0;
+    for (Py_ssize_t p = 0; p < count; p++) {
+        if (!w->active[p]) continue;
+        memcpy(w->rows + kr * jn, w->rates + p * jn, jn * sizeof(double));
+        w->shortfall[kr] = w->required[p];
+        kr++;
+    }
+    for (Py_ssize_t q = 0; q < jn; q++) {
+        const double b = v[q] < w->low[q] ? w->low[q] : (v[q] > w->high[q] ? w->high[q] : v[q]);
+        w->base[q] = b, w->below[q] = w->low[q] - b, w->above[q] = w->high[q] - b;
+    }
+    for (Py_ssize_t r = 0; r < kr; r++) {
+        double dot = 0.0;
+        for (Py_ssize_t q = 0; q < jn; q++) dot += w->rows[r * jn + q] * w->base[q];
+        w->shortfall[r] -= dot;
+    }
+    sweep_least_change(a, w, kr, w->change);
+    for (Py_ssize_t q = 0; q < jn; q++) w->v_sub[q] = w->change[q] != 0.0 ? w->base[q] + w->change[q] : v[q];
+}
+
+/* mdc_env.sim.kinematic._contact_velocity into w->v_sub and w->active (over the candidate pairs:
+ * within reach, or forced); returns their number, and in *gave_way whether any was constrained. */
+static Py_ssize_t sweep_contact_velocity(const SweepArm *a, SweepWork *w, const double *v, double tau,
+                                         int *gave_way) {
+    const Py_ssize_t jn = a->j, nm = a->n * a->m;
+    Py_ssize_t count = 0;
+    *gave_way = 0;
+    for (Py_ssize_t x = 0; x < nm; x++) {
+        if (!(w->within[x] || w->forced[x])) continue;
+        w->pair[count] = x;
+        const double g = w->g[count] = w->pose.gap[x];
+        sweep_gap_rates(a, &w->pose, x / a->m, x % a->m, w->rates + count * jn);
+        w->threshold[count] = g > a->margin ? 0.0 : (g < a->hold ? g : a->hold);
+        w->required[count] = (a->hold - g) / tau;
+        double rate = 0.0;
+        for (Py_ssize_t q = 0; q < jn; q++) rate += w->rates[count * jn + q] * v[q];
+        w->active[count] = w->forced[x] || g + tau * rate < w->threshold[count];
+        count++;
+    }
+    memcpy(w->v_sub, v, jn * sizeof(double));
+    int any = 0;
+    for (Py_ssize_t p = 0; p < count; p++) any |= w->active[p];
+    if (!any) return count;
+    *gave_way = 1;
+    for (;;) {
+        sweep_give_way(a, w, v, count);
+        int more = 0;
+        for (Py_ssize_t p = 0; p < count; p++) {
+            if (w->active[p]) continue;
+            double rate = 0.0;
+            for (Py_ssize_t q = 0; q < jn; q++) rate += w->rates[p * jn + q] * w->v_sub[q];
+            if (w->g[p] + tau * rate < w->threshold[p]) w->active[p] = 1, more = 1;
+        }
+        if (!more) break;
+    }
+    return count;
+}
+
+/* mdc_env.sim.kinematic._joint_bounds into w->low, w->high. */
+static void sweep_bounds(const SweepArm *a, SweepWork *w, const double *q, const char *locked, double tau) {
+    for (Py_ssize_t x = 0; x < a->j; x++) {
+        const double vmax = a->vmax[x / 2], limit = a->limit[x / 2];
+        double low = (-limit - q[x]) / tau, high = (limit - q[x]) / tau;
+        low = -vmax > low ? -vmax : low;
+        high = vmax < high ? vmax : high;
+        high = high > low ? high : low;
+        w->low[x] = locked[x / 2] ? 0.0 : low;
+        w->high[x] = locked[x / 2] ? 0.0 : high;
+    }
+}
+
+/* mdc_env.sim.kinematic._substep: fills w->q_new, w->next, w->v_sub; returns the fraction taken and in
+ * *gave_way whether the velocity gave way to a contact (else it is the commanded one). */
+static double sweep_substep(const SweepArm *a, SweepWork *w, const double *v, const char *locked, double h,
+                            int *gave_way) {
+    const Py_ssize_t jn = a->j, nm = a->n * a->m;
+    sweep_link_speeds(a, w, &w->pose, v);
+    for (Py_ssize_t x = 0; x < nm; x++) {
+        const double travel = (a->growth * h * a->dt) * w->speed[x / a->m];
+        w->within[x] = w->pose.gap[x] - a->margin <= travel;
+    }
+    memset(w->forced, 0, nm);
+    for (int attempt = 0; attempt < a->max_retries; attempt++) {
+        const int last = attempt == a->max_retries - 1;
+        const double tau = h * a->dt;
+        sweep_bounds(a, w, w->q, locked, tau);
+        const Py_ssize_t count = sweep_contact_velocity(a, w, v, tau, gave_way);
+        if (*gave_way) {
+            sweep_link_speeds(a, w, &w->pose, w->v_sub);
+            double excess = 0.0;
+            for (Py_ssize_t i = 0; i < a->n; i++) excess = fmax(excess, a->growth * tau * w->speed[i] / w->allow[i]);
+            if (excess > 1.0 + 1e-9 && !last) { /* back-driven joints would carry a link farther than it may go */
+                h /= excess;
+                continue;
+            }
+        }
+        for (Py_ssize_t q = 0; q < jn; q++) w->q_new[q] = w->q[q] + w->v_sub[q] * tau;
+        sweep_pose(a, w->q_new, &w->next);
+        if (last) break;
+        sweep_chords(a, &w->pose, &w->next, w->chord);
+        int overshot = 0;
+        for (Py_ssize_t i = 0; i < a->n; i++) overshot |= w->chord[i] > 2.0 * w->allow[i];
+        if (overshot) {
+            h *= 0.5;
+            continue;
+        }
+        int unsafe = 0;
+        for (Py_ssize_t x = 0; x < nm; x++)
+            if (!w->within[x] && !sweep_pair_clear(a, &w->pose, &w->next, w->chord, x)) w->within[x] = 1, unsafe = 1;
+        if (unsafe) continue;
+        int inside = 0, unconstrained = 0;
+        memset(w->inside, 0, nm);
+        for (Py_ssize_t x = 0; x < nm; x++) {
+            const double floor_gap = w->pose.gap[x] < 0.0 ? w->pose.gap[x] : 0.0;
+            if (w->next.gap[x] < floor_gap) w->inside[x] = 1, inside = 1;
+        }
+        if (!inside) break;
+        for (Py_ssize_t x = 0; x < nm; x++) {
+            if (!w->inside[x]) continue;
+            int was_active = 0;
+            for (Py_ssize_t p = 0; p < count; p++) was_active |= w->pair[p] == x && w->active[p];
+            unconstrained |= !was_active;
+        }
+        if (unconstrained)
+            for (Py_ssize_t x = 0; x < nm; x++) w->forced[x] |= w->inside[x];
+        else
+            h *= 0.5;
+    }
+    return h;
+}
+
+/* A pose from the batch arrays (arm k) into p, with its surface gaps. */
+static void sweep_take_pose(const SweepArm *a, const double *const *pose, Py_ssize_t k, SweepPose *p) {
+    const Py_ssize_t n = a->n, nm = n * a->m;
+    memcpy(p->rot, pose[0] + 9 * n * k, 9 * n * sizeof(double));
+    memcpy(p->org, pose[1] + 3 * n * k, 3 * n * sizeof(double));
+    memcpy(p->ee, pose[2] + 3 * k, 3 * sizeof(double));
+    memcpy(p->dist, pose[3] + nm * k, nm * sizeof(double));
+    memcpy(p->s, pose[4] + nm * k, nm * sizeof(double));
+    memcpy(p->t, pose[5] + nm * k, nm * sizeof(double));
+    for (Py_ssize_t x = 0; x < nm; x++) p->gap[x] = p->dist[x] - a->link_r[x / a->m];
+}
+
+/* mdc_env.sim.kinematic.sweep_arm for one arm. */
+static void sweep_one(const SweepArm *a, SweepWork *w, const double *q0, const double *v, const char *locked,
+                      double *angles, double *velocities, char *touched, char *constrained, double *waypoints,
+                      Py_ssize_t capacity, long long *recorded) {
+    const Py_ssize_t n = a->n, jn = a->j, nm = n * a->m;
+    memset(touched, 0, nm);
+    memset(w->deviated, 0, jn);
+    Py_ssize_t points = 0;
+    if (waypoints && points < capacity) memcpy(waypoints + jn * points++, q0, jn * sizeof(double));
+    sweep_chords(a, &w->pose, &w->next, w->chord); /* w->pose, w->next: the step's start and commanded end */
+    int clear = 1;
+    for (Py_ssize_t x = 0; x < nm && clear; x++) clear = sweep_pair_clear(a, &w->pose, &w->next, w->chord, x);
+    if (clear) { /* no link comes within the margin on the way: the commanded motion, as it is */
+        for (Py_ssize_t q = 0; q < jn; q++) angles[q] = q0[q] + v[q] * a->dt, velocities[q] = v[q];
+        if (waypoints && points < capacity) memcpy(waypoints + jn * points++, angles, jn * sizeof(double));
+        *constrained = 0;
+        if (recorded) *recorded = points;
+        return;
+    }
+    memcpy(w->q, q0, jn * sizeof(double));
+    const double *pace = v; /* the velocity the next sub-step's length is predicted from */
+    double done = 0.0;
+    for (int count = 0; count < a->max_substeps; count++) {
+        const double remaining = 1.0 - done;
+        if (remaining <= 1e-12) break;
+        sweep_link_speeds(a, w, &w->pose, pace);
+        double h = remaining;
+        for (Py_ssize_t i = 0; i < n; i++) { /* what each link may travel now, and for how long */
+            double nearest = INFINITY;
+            for (Py_ssize_t k = 0; k < a->m; k++) nearest = fmin(nearest, w->pose.gap[i * a->m + k]);
+            const double half = 0.5 * (nearest - a->margin);
+            w->allow[i] = half > a->travel ? half : a->travel;
+            const double most = w->allow[i] / ((a->growth * a->dt) * w->speed[i]); /* inf for a link at rest */
+            h = most < h ? most : h;
+        }
+        if (count == a->max_substeps - 1) h = remaining;
+        int gave_way;
+        h = sweep_substep(a, w, v, locked, h, &gave_way);
+        const double *v_sub = gave_way ? w->v_sub : v;
+        for (Py_ssize_t x = 0; x < nm; x++) touched[x] |= w->next.gap[x] <= a->margin;
+        for (Py_ssize_t q = 0; q < jn; q++) w->deviated[q] |= v_sub[q] != v[q];
+        const SweepPose swap = w->pose;
+        w->pose = w->next, w->next = swap;
+        double *tmp = w->q;
+        w->q = w->q_new, w->q_new = tmp;
+        if (gave_way) { /* the next sub-step is sized on this one's velocity */
+            memcpy(w->pace, v_sub, jn * sizeof(double));
+            pace = w->pace;
+        } else {
+            pace = v;
+        }
+        done += h;
+        if (waypoints && points < capacity) memcpy(waypoints + jn * points++, w->q, jn * sizeof(double));
+    }
+    int any = 0;
+    for (Py_ssize_t q = 0; q < jn; q++) any |= w->deviated[q];
+    for (Py_ssize_t q = 0; q < jn; q++) {
+        const int moved = any && w->deviated[q];
+        angles[q] = moved ? w->q[q] : q0[q] + v[q] * a->dt;
+        velocities[q] = moved ? (angles[q] - q0[q]) / a->dt : v[q];
+    }
+    *constrained = (char)any;
+    if (recorded) *recorded = points;
+}
+
+/* Carve the work arrays of one arm of n modules among m obstacles out of one allocation. */
+static int sweep_work(SweepWork *w, Py_ssize_t n, Py_ssize_t m) {
+    const Py_ssize_t jn = 2 * n, nm = n * m, nv = 2 * jn + 2 * nm;
+    const Py_ssize_t doubles = 2 * (12 * n + 4 * nm) + 6 * jn + 12 * n + 2 * nm * jn + 4 * nm + 4 * jn + nm * nv +
+                               3 * nv + 2 * nm * nm + 3 * nm + 1;
+    const Py_ssize_t indices = 4 * nm + 1, chars = 4 * nm + jn + nv + 1;
+    char *block = malloc(doubles * sizeof(double) + indices * sizeof(Py_ssize_t) + chars);
+    if (!block) {
+        PyErr_NoMemory();
+        return 0;
+    }
+    w->memory = (double *)block;
+    double *d = w->memory;
+#define CARVE(field, count) (field = d, d += (count))
+    SweepPose *poses[2] = {&w->pose, &w->next};
+    for (int p = 0; p < 2; p++) {
+        CARVE(poses[p]->rot, 9 * n);
+        CARVE(poses[p]->org, 3 * n);
+        CARVE(poses[p]->dist, nm);
+        CARVE(poses[p]->s, nm);
+        CARVE(poses[p]->t, nm);
+        CARVE(poses[p]->gap, nm);
+    }
+    CARVE(w->q, jn), CARVE(w->q_new, jn), CARVE(w->v_sub, jn), CARVE(w->pace, jn), CARVE(w->low, jn);
+    CARVE(w->high, jn), CARVE(w->speed, n), CARVE(w->allow, n), CARVE(w->chord, n), CARVE(w->spin, 3 * n);
+    CARVE(w->total, 3 * n);
+    CARVE(w->offset, 3 * n);
+    CARVE(w->rates, nm * jn), CARVE(w->g, nm), CARVE(w->threshold, nm), CARVE(w->required, nm);
+    CARVE(w->rows, nm * jn), CARVE(w->shortfall, nm);
+    CARVE(w->base, jn), CARVE(w->below, jn), CARVE(w->above, jn), CARVE(w->change, jn);
+    CARVE(w->columns, nm * nv), CARVE(w->upper, nv), CARVE(w->prices, nv), CARVE(w->values, nv);
+    CARVE(w->matrix, nm * nm), CARVE(w->lu, nm * nm), CARVE(w->duals, nm), CARVE(w->w, nm), CARVE(w->rhs, nm);
+#undef CARVE
+    Py_ssize_t *ix = (Py_ssize_t *)(block + doubles * sizeof(double));
+    w->pair = ix, w->basis = ix + nm, w->order = ix + 2 * nm, w->perm = ix + 3 * nm;
+    char *c = (char *)(ix + indices);
+    w->active = c, w->forced = c + nm, w->inside = c + 2 * nm, w->within = c + 3 * nm;
+    w->deviated = c + 4 * nm, w->at_upper = c + 4 * nm + jn;
+    return 1;
+}
+
+static PyObject *k_contact_sweep(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 34, "contact_sweep")) return NULL;
+    NEW_BUFFERS(bufs);
+    PyObject *result = NULL;
+    SweepWork work = {0};
+    SweepArm a = {0};
+    static const char *pose_names[12] = {"start_rotations", "start_origins", "start_end_effector",
+                                         "start_axis_distance", "start_axis_parameter", "start_core_parameter",
+                                         "end_rotations", "end_origins", "end_end_effector", "end_axis_distance",
+                                         "end_axis_parameter", "end_core_parameter"};
+    const double *poses[12], *settings, *starts, *dirs;
+    const char *valid;
+    const long long *rows = take(&bufs, args[0], 'q', 0, -1, "rows");
+    if (!rows) goto done;
+    const Py_ssize_t nr = items_of(&bufs);
+    if (!(a.len = take(&bufs, args[16], 'd', 0, -1, "lengths"))) goto done;
+    const Py_ssize_t n = a.n = items_of(&bufs);
+    a.j = 2 * n;
+    const double *q0 = take(&bufs, args[1], 'd', 0, -1, "angles");
+    if (!q0) goto done;
+    const Py_ssize_t nb = n ? items_of(&bufs) / (2 * n) : 0;
+    if (nb * 2 * n != items_of(&bufs)) {
+        PyErr_SetString(PyExc_ValueError, "angles must have shape (B, N, 2)");
+        goto done;
+    }
+    const double *radii = take(&bufs, args[26], 'd', 0, -1, "obstacle_radii");
+    if (!radii) goto done;
+    const Py_ssize_t m = a.m = nb ? items_of(&bufs) / nb : 0;
+    if (m * nb != items_of(&bufs)) {
+        PyErr_SetString(PyExc_ValueError, "obstacle_radii must have shape (B, M)");
+        goto done;
+    }
+    const Py_ssize_t pose_items[6] = {9 * n, 3 * n, 3, n * m, n * m, n * m};
+    for (int i = 0; i < 12; i++)
+        if (!(poses[i] = take(&bufs, args[4 + i], 'd', 0, nb * pose_items[i % 6], pose_names[i]))) goto done;
+    const double *v = take(&bufs, args[2], 'd', 0, nb * n * 2, "velocities");
+    const char *locked = v ? take(&bufs, args[3], '?', 0, nb * n, "locked") : NULL;
+    if (!locked || !(a.base_r = take(&bufs, args[17], 'd', 0, 9, "base_rotation")) ||
+        !(a.base_p = take(&bufs, args[18], 'd', 0, 3, "base_position")) ||
+        !(a.link_r = take(&bufs, args[19], 'd', 0, n, "link_radii")) ||
+        !(a.limit = take(&bufs, args[20], 'd', 0, n, "joint_limit")) ||
+        !(a.vmax = take(&bufs, args[21], 'd', 0, n, "max_velocity")) ||
+        !(a.cost = take(&bufs, args[22], 'd', 0, 2 * n, "torque_cost")) ||
+        !(settings = take(&bufs, args[23], 'd', 0, 11, "settings")) ||
+        !(starts = take(&bufs, args[24], 'd', 0, nb * m * 3, "starts")) ||
+        !(dirs = take(&bufs, args[25], 'd', 0, nb * m * 3, "directions")) ||
+        !(valid = take(&bufs, args[27], '?', 0, nb * m, "valid")))
+        goto done;
+    double *angles = take(&bufs, args[28], 'd', 1, nr * n * 2, "angles_out");
+    double *velocities = angles ? take(&bufs, args[29], 'd', 1, nr * n * 2, "velocities_out") : NULL;
+    char *touched = velocities ? take(&bufs, args[30], '?', 1, nr * n * m, "touched_out") : NULL;
+    char *constrained = touched ? take(&bufs, args[31], '?', 1, nr, "constrained_out") : NULL;
+    if (!constrained) goto done;
+    double *waypoints = NULL;
+    long long *recorded = NULL;
+    Py_ssize_t capacity = 0;
+    if (args[32] != Py_None) {
+        if (!(waypoints = take(&bufs, args[32], 'd', 1, -1, "waypoints_out"))) goto done;
+        capacity = nr ? items_of(&bufs) / (nr * 2 * n) : 0;
+        if (!(recorded = take(&bufs, args[33], 'q', 1, nr, "counts_out"))) goto done;
+    }
+    for (Py_ssize_t r = 0; r < nr; r++)
+        if (rows[r] < 0 || rows[r] >= nb) {
+            PyErr_Format(PyExc_IndexError, "row %lld outside the batch of %zd", rows[r], nb);
+            goto done;
+        }
+    a.dt = settings[0], a.margin = settings[1], a.hold = settings[2], a.travel = settings[3];
+    a.growth = settings[4], a.slack = settings[5], a.max_substeps = (int)settings[6];
+    a.max_retries = (int)settings[7], a.infeasible = settings[8], a.pivots = (int)settings[9];
+    a.tolerance = settings[10];
+    if (nr && !sweep_work(&work, n, m)) goto done;
+    for (Py_ssize_t r = 0; r < nr; r++) {
+        const Py_ssize_t k = (Py_ssize_t)rows[r];
+        a.starts = starts + 3 * m * k, a.dirs = dirs + 3 * m * k, a.radii = radii + m * k, a.valid = valid + m * k;
+        sweep_take_pose(&a, poses, k, &work.pose);
+        sweep_take_pose(&a, poses + 6, k, &work.next);
+        sweep_one(&a, &work, q0 + 2 * n * k, v + 2 * n * k, locked + n * k, angles + 2 * n * r,
+                  velocities + 2 * n * r, touched + n * m * r, constrained + r,
+                  waypoints ? waypoints + capacity * 2 * n * r : NULL, capacity, recorded ? recorded + r : NULL);
+    }
+    result = Py_NewRef(Py_None);
+done:
+    free(work.memory);
+    release(&bufs);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"geometry", (PyCFunction)(void (*)(void))k_geometry, METH_FASTCALL, "Frames and link/obstacle geometry."},
     {"sense", (PyCFunction)(void (*)(void))k_sense, METH_FASTCALL, "Proximity sensing, distance, clearance."},
@@ -728,6 +1309,7 @@ static PyMethodDef methods[] = {
     {"reward", (PyCFunction)(void (*)(void))k_reward, METH_FASTCALL, "Team reward terms."},
     {"gather_actions", (PyCFunction)(void (*)(void))k_gather_actions, METH_FASTCALL, "Action dict to array."},
     {"all_within", (PyCFunction)(void (*)(void))k_all_within, METH_FASTCALL, "|values| <= bounds elementwise."},
+    {"contact_sweep", (PyCFunction)(void (*)(void))k_contact_sweep, METH_FASTCALL, "Kinematic steps through contacts."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -1,4 +1,5 @@
-"""The kinematic backend and the batched core: same geometry, exact tracking, no penetration, PyBullet agreement."""
+"""The kinematic backend and the batched core: same geometry, exact tracking, no penetration, sliding contacts,
+PyBullet agreement."""
 
 from __future__ import annotations
 
@@ -9,10 +10,11 @@ import pytest
 from pettingzoo.test import parallel_api_test
 
 import mdc_env
-from mdc_env import core
+from mdc_env import core, kernels
 from mdc_env.actuators import limit_velocity
 from mdc_env.kinematics import forward_kinematics
 from mdc_env.obstacles import Bar, Sphere, link_obstacle_geometry, obstacle_arrays
+from mdc_env.sim import kinematic
 from mdc_env.sim.kinematic import CONTACT_MARGIN, KinematicBatch
 
 PAPER_SCENARIOS = ("paper_reach", "paper_long_third_link", "paper_link_failure", "paper_two_bars")
@@ -146,8 +148,8 @@ def test_kinematic_and_pybullet_agree_up_to_the_first_contact_of_a_push_into_a_b
     # At the contact step the kinematic arm stops at the surface where PyBullet's does.
     assert np.linalg.norm(kin_ee[first] - pb_ee[first]) < 2e-3
     assert pb_clearance.min() > -1e-3  # PyBullet's own penetration stays under 1 mm at the default settings
-    # Afterwards they differ by design: PyBullet's torque-limited base motor back-drives the other
-    # joints (within their limits) and wraps the arm round the bar; the kinematic arm stays stopped.
+    # Pressed on, both hold the arm at the bar (the kinematic one HOLD_GAP off it, PyBullet a hair inside).
+    assert np.linalg.norm(kin_ee[first:] - pb_ee[first:], axis=1).max() < 2e-3
 
 
 @pytest.mark.parametrize(("gap", "touching"), [(0.0005, 1), (0.0009, 1), (0.0015, 0), (0.005, 0)])
@@ -230,3 +232,215 @@ def test_end_effector_paths_of_pybullet_and_kinematic_agree_on_the_paper_scenari
     kinematic_path = _mdc_path(scenario, "kinematic")
     assert pybullet_path.shape == kinematic_path.shape  # same episode length: same success step
     assert np.linalg.norm(pybullet_path - kinematic_path, axis=1).max() <= PATH_TOLERANCE
+
+
+# -- contacts: sliding, no tunnelling, the path actually taken ----------------------------------------------
+#: Bar across the straight paper arm's way when its base θy joint turns it towards +x (links 2 and 3 meet it).
+_BAR_AHEAD = Bar(start=(0.16, -0.3, 0.25), end=(0.16, 0.3, 0.25), radius=0.01)
+
+
+def _batch(obstacles: list, angles: np.ndarray, control_dt: float = 0.1, arm=None):
+    """A kinematic batch of ``arm`` (the paper's), one row per obstacle list, at ``angles`` ``(B, N, 2)``, recording paths."""
+    batch = KinematicBatch(_arm() if arm is None else arm, len(obstacles), control_dt)
+    batch.set_obstacles(core.BatchObstacles.from_lists(obstacles))
+    batch.set_state(angles, np.zeros_like(angles))
+    batch.record_paths = True
+    return batch
+
+
+def _deepest_along_paths(batch: KinematicBatch, samples: int = 24) -> float:
+    """Deepest penetration (m, ≥ 0) of any link along the joint-space paths the last step took, finely sampled."""
+    deepest = 0.0
+    t = np.linspace(0.0, 1.0, samples + 1)[1:, None, None]
+    for row in range(batch.batch_size):
+        path = batch.step_path(row)
+        poses = np.concatenate([path[k] + t * (path[k + 1] - path[k]) for k in range(len(path) - 1)])
+        obstacles = batch.obstacles.take(np.zeros(len(poses), dtype=int) + row)
+        gaps = core.geometry(poses, batch.constants, obstacles).axis_distance - batch.constants.radii[:, None]
+        deepest = max(deepest, float(-gaps.min()))
+    return deepest
+
+
+def _random_pushes(seed: int, arms: int, modules: int = 6, control_dt: float = 0.1):
+    """Arms at random poses, each with a thin bar and a sphere just ahead of a random link, and full-speed commands."""
+    rng = np.random.default_rng(seed)
+    arm = mdc_env.uniform_arm(modules)
+    constants = core.ArmConstants.from_arm(arm)
+    angles = rng.uniform(-0.6, 0.6, (arms, arm.num_modules, 2))
+    _, origins, ee = core.frames(angles, constants)
+    tips = np.concatenate([origins[:, 1:], ee[:, None]], axis=1)
+    obstacles = []
+    for k in range(arms):
+        middle = 0.5 * (origins[k] + tips[k])
+        placed = []
+        for link, obstacle_radius in zip(rng.integers(0, arm.num_modules, 2), (0.01, 0.03), strict=True):
+            # Off the link by its radius, the obstacle's and 5-40 mm, sideways.
+            side = rng.normal(size=3)
+            axis = tips[k, link] - origins[k, link]
+            side -= side.dot(axis) / axis.dot(axis) * axis
+            side /= np.linalg.norm(side)
+            centre = middle[link] + side * (constants.radii[link] + obstacle_radius + rng.uniform(0.005, 0.04))
+            if obstacle_radius == 0.01:
+                along = np.cross(side, axis / np.linalg.norm(axis))
+                placed.append(Bar(start=tuple(centre - 0.3 * along), end=tuple(centre + 0.3 * along), radius=0.01))
+            else:
+                placed.append(Sphere(center=tuple(centre), radius=obstacle_radius))
+        obstacles.append(placed)
+    batch = _batch(obstacles, angles, control_dt, arm)
+    keep = (batch.surface_gaps() > 0.0).all(axis=(1, 2))  # a rare draw starts inside: those rows are dropped
+    batch = _batch([o for o, ok in zip(obstacles, keep, strict=True) if ok], angles[keep], control_dt, arm)
+    signs = rng.choice([-1.0, 1.0], (batch.batch_size, arm.num_modules, 2))
+    return batch, signs * constants.max_velocity, rng
+
+
+@pytest.mark.parametrize(("modules", "control_dt"), [(6, 0.05), (6, 0.1), (12, 0.3)])
+def test_no_link_ends_a_step_or_passes_mid_step_more_than_1mm_inside_an_obstacle(modules, control_dt):
+    batch, v, rng = _random_pushes(seed=modules, arms=48, modules=modules, control_dt=control_dt)
+    c = batch.constants
+    for _ in range(8):
+        if rng.random() < 0.3:  # now and then a module turns round
+            v = v * rng.choice([-1.0, 1.0], v.shape[:2])[..., None]
+        before = batch.angles.copy()
+        batch.step(v)
+        assert batch.surface_gaps().min() >= -1e-3
+        assert _deepest_along_paths(batch) <= 1e-3
+        # The reported velocities are the ones achieved, within the speed limits.
+        np.testing.assert_allclose(batch.velocities, (batch.angles - before) / batch.control_dt, atol=1e-12)
+        assert (np.abs(batch.velocities) <= c.max_velocity + 1e-12).all()
+    assert batch.contacts().sum() > 0  # the pushes did reach the obstacles
+
+
+def test_a_link_pushed_into_a_bar_slides_along_it_instead_of_freezing():
+    batch = _batch([[_BAR_AHEAD]], np.zeros((1, 6, 2)))
+    vmax = batch.constants.max_velocity[0, 0]
+    v = np.zeros((1, 6, 2))
+    v[0, 0] = (0.5 * vmax, vmax)  # base θx: sideways, along the bar; base θy: into it
+    ee_y, touching = [], []
+    for _ in range(20):
+        batch.step(v)
+        ee_y.append(batch.pose.end_effector[0, 1])
+        touching.append(batch.contacts()[0].sum() > 0)
+    first = touching.index(True)
+    assert first > 0 and all(touching[first:])
+    assert 0.0 <= batch.surface_gaps().min() <= CONTACT_MARGIN
+    # Pressed against the bar, the arm keeps moving along it at the sideways joint's commanded rate.
+    np.testing.assert_array_equal(batch.velocities[0, 0, 0], v[0, 0, 0])
+    assert np.abs(np.diff(ee_y[first:])).min() > 0.01  # m per step
+
+
+def test_modules_beyond_a_touching_link_keep_their_commanded_velocity():
+    bar = Bar(start=(0.045, -0.3, 0.15), end=(0.045, 0.3, 0.15), radius=0.01)  # just ahead of link 1
+    batch = _batch([[bar]], np.zeros((1, 6, 2)))
+    rng = np.random.default_rng(4)
+    vmax = batch.constants.max_velocity[0, 0]
+    v = np.zeros((1, 6, 2))
+    v[0, 0, 1] = vmax  # the base turns link 1 into the bar
+    constrained = 0
+    for _ in range(6):
+        v[0, 2:] = rng.uniform(-vmax, vmax, (4, 2))
+        before = batch.angles.copy()
+        batch.step(v)
+        touching = np.flatnonzero(batch.contacts()[0])
+        if touching.size:
+            beyond = touching.max() + 1
+            np.testing.assert_array_equal(batch.velocities[0, beyond:], v[0, beyond:])
+            np.testing.assert_array_equal(batch.angles[0, beyond:], before[0, beyond:] + v[0, beyond:] * 0.1)
+            constrained += batch.velocities[0, 0, 1] != v[0, 0, 1]
+    assert constrained  # the base gave way to the contact
+
+
+def test_a_thin_bar_hit_at_full_speed_within_one_step_is_not_passed_through():
+    # At a 0.5 s control period the straight arm's top link sweeps 0.2 m in one step, the bar and its own
+    # radius only 50 mm: both ends of the step are clear of the bar, the way between them is not.
+    bar = Bar(start=(0.1, -0.3, 0.55), end=(0.1, 0.3, 0.55), radius=0.01)
+    batch = _batch([[bar]], np.zeros((1, 6, 2)), control_dt=0.5)
+    v = np.zeros((1, 6, 2))
+    v[0, 0, 1] = batch.constants.max_velocity[0, 0]
+    commanded = batch.angles + v * batch.control_dt
+    end = core.geometry(commanded, batch.constants, batch.obstacles)
+    assert (batch.surface_gaps(end) > CONTACT_MARGIN).all()  # the commanded end is past the bar, clear of it
+    batch.step(v)
+    assert batch.contacts()[0].sum() > 0
+    assert 0.0 <= batch.surface_gaps().min() <= CONTACT_MARGIN
+    assert batch.pose.end_effector[0, 0] < 0.1  # stopped on the near side of the bar
+    assert _deepest_along_paths(batch) <= 1e-3
+
+
+def test_a_step_that_passes_near_an_obstacle_without_touching_is_bitwise_the_commanded_one():
+    # The base swings the straight arm past a sphere 3 mm from the top link's way.
+    sphere = Sphere(center=(0.0, 0.0, 0.6 + 0.015 + 0.02 + 0.003), radius=0.02)
+    batch = _batch([[sphere]], np.zeros((1, 6, 2)))
+    v = np.zeros((1, 6, 2))
+    v[0, 0, 1] = batch.constants.max_velocity[0, 0]
+    batch.set_state(np.array([[[0.0, -0.035]] + [[0.0, 0.0]] * 5]), np.zeros((1, 6, 2)))
+    start = batch.angles.copy()
+    batch.step(v)
+    np.testing.assert_array_equal(batch.angles, start + v * batch.control_dt)
+    np.testing.assert_array_equal(batch.velocities, v)
+    assert batch.contacts().sum() == 0
+    assert len(batch.step_path(0)) > 2  # it was swept: the sphere was within reach
+
+
+def test_locked_modules_never_move_even_where_a_contact_pushes():
+    batch, v, _ = _random_pushes(seed=1, arms=32)
+    locked = np.zeros(v.shape[:2], dtype=bool)
+    locked[:, 0] = True  # the base module, which gives way first otherwise
+    held = batch.angles[:, 0].copy()
+    gave_way = 0
+    for _ in range(6):
+        before = batch.angles.copy()
+        batch.step(v, locked)
+        np.testing.assert_array_equal(batch.angles[:, 0], held)
+        np.testing.assert_array_equal(batch.velocities[:, 0], 0.0)
+        gave_way += int((batch.velocities[:, 1:] != np.where(locked[..., None], 0.0, v)[:, 1:]).any())
+        assert batch.surface_gaps().min() >= -1e-3
+        assert (batch.angles != before).any()
+    assert gave_way
+
+
+@pytest.mark.skipif(getattr(kernels.compiled, "contact_sweep", None) is None, reason="compiled kernels not built")
+def test_the_compiled_contact_sweep_equals_the_reference():
+    batch, v, rng = _random_pushes(seed=2, arms=24)
+    locked = rng.random(v.shape[:2]) < 0.1
+    v = np.where(locked[..., None], 0.0, v)
+    compared = constrained = 0
+    for _ in range(5):
+        end = core.geometry(batch.angles + v * batch.control_dt, batch.constants, batch.obstacles)
+        rows = batch._within_reach(v)
+        compiled = batch._sweep(rows, v, locked, end)
+        for j, k in enumerate(rows):
+            reference = kinematic.sweep_arm(
+                batch.angles[k], v[k], locked[k], batch, batch.obstacles.take([k]), batch.pose.take([k]), end.take([k])
+            )
+            np.testing.assert_allclose(compiled[0][j], reference.angles, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(compiled[1][j], reference.velocities, rtol=0, atol=1e-10)
+            np.testing.assert_array_equal(compiled[2][j], reference.touched)
+            assert compiled[3][j] == reference.constrained
+            np.testing.assert_allclose(batch.step_path(k), reference.waypoints, rtol=0, atol=1e-12)
+            compared += 1
+            constrained += reference.constrained
+        batch.step(v, locked)
+    assert compared > 40 and constrained > 10
+
+
+def test_kinematic_and_pybullet_slide_along_a_bar_alike():
+    paths = {}
+    for backend in ("kinematic", "pybullet"):
+        env = mdc_env.parallel_env(
+            scenario="paper_reach", backend=backend, obstacles=[_BAR_AHEAD], max_cycles=20, terminate_on_success=False
+        )
+        env.reset(seed=0, options={"joint_angles": np.zeros((6, 2))})
+        push = {a: np.zeros(2) for a in env.possible_agents}
+        push["module_0"] = np.array([0.5, 1.0])  # sideways along the bar, and into it
+        ee, contacts = [], []
+        while env.agents:
+            _, _, _, _, infos = env.step(push)
+            ee.append(infos["module_0"]["end_effector"])
+            contacts.append(infos["module_0"]["collisions"])
+        env.close()
+        paths[backend] = np.array(ee), np.array(contacts)
+    (kin_ee, kin_contacts), (pb_ee, pb_contacts) = paths["kinematic"], paths["pybullet"]
+    first = int(np.argmax(kin_contacts > 0))
+    assert first > 0 and (kin_contacts[first:] > 0).all() and (pb_contacts[first:] > 0).all()
+    assert np.linalg.norm(kin_ee[-1] - kin_ee[first]) > 0.1  # slid along the bar, a long way
+    assert np.linalg.norm(kin_ee - pb_ee, axis=1).max() < 2e-3
