@@ -752,7 +752,7 @@ typedef struct {
 /* Work arrays of one call, sized for its arm (one allocation). */
 typedef struct {
     SweepPose pose, next;
-    double *q, *q_new, *v_sub, *pace, *low, *high, *speed, *allow, *chord, *spin, *total, *offset;
+    double *q, *q_new, *v_sub, *pace, *command, *low, *high, *speed, *allow, *chord, *spin, *total, *offset;
     double *rates, *g, *threshold, *required; /* candidate pairs: (P, J), (P,) ... */
     Py_ssize_t *pair;                          /* candidate pair index i * m + k */
     char *active, *forced, *deviated, *inside, *within;
@@ -1045,12 +1045,16 @@ static double sweep_substep(const SweepArm *a, SweepWork *w, const double *v, co
         const double travel = (a->growth * h * a->dt) * w->speed[x / a->m];
         w->within[x] = w->pose.gap[x] - a->margin <= travel;
     }
-    memset(w->forced, 0, nm);
+    memset(w->forced, 0, (size_t)nm);
     for (int attempt = 0; attempt < a->max_retries; attempt++) {
         const int last = attempt == a->max_retries - 1;
         const double tau = h * a->dt;
         sweep_bounds(a, w, w->q, locked, tau);
-        const Py_ssize_t count = sweep_contact_velocity(a, w, v, tau, gave_way);
+        for (Py_ssize_t q = 0; q < jn; q++) { /* joints pushed off their way: their command, within range */
+            const double c = v[q] < w->low[q] ? w->low[q] : (v[q] > w->high[q] ? w->high[q] : v[q]);
+            w->command[q] = w->deviated[q] ? c : v[q];
+        }
+        const Py_ssize_t count = sweep_contact_velocity(a, w, w->command, tau, gave_way);
         if (*gave_way) {
             sweep_link_speeds(a, w, &w->pose, w->v_sub);
             double excess = 0.0;
@@ -1075,10 +1079,10 @@ static double sweep_substep(const SweepArm *a, SweepWork *w, const double *v, co
             if (!w->within[x] && !sweep_pair_clear(a, &w->pose, &w->next, w->chord, x)) w->within[x] = 1, unsafe = 1;
         if (unsafe) continue;
         int inside = 0, unconstrained = 0;
-        memset(w->inside, 0, nm);
         for (Py_ssize_t x = 0; x < nm; x++) {
             const double floor_gap = w->pose.gap[x] < 0.0 ? w->pose.gap[x] : 0.0;
-            if (w->next.gap[x] < floor_gap) w->inside[x] = 1, inside = 1;
+            w->inside[x] = w->next.gap[x] < floor_gap;
+            inside |= w->inside[x];
         }
         if (!inside) break;
         for (Py_ssize_t x = 0; x < nm; x++) {
@@ -1112,8 +1116,8 @@ static void sweep_one(const SweepArm *a, SweepWork *w, const double *q0, const d
                       double *angles, double *velocities, char *touched, char *constrained, double *waypoints,
                       Py_ssize_t capacity, long long *recorded) {
     const Py_ssize_t n = a->n, jn = a->j, nm = n * a->m;
-    memset(touched, 0, nm);
-    memset(w->deviated, 0, jn);
+    memset(touched, 0, (size_t)nm);
+    memset(w->deviated, 0, (size_t)jn);
     Py_ssize_t points = 0;
     if (waypoints && points < capacity) memcpy(waypoints + jn * points++, q0, jn * sizeof(double));
     sweep_chords(a, &w->pose, &w->next, w->chord); /* w->pose, w->next: the step's start and commanded end */
@@ -1145,19 +1149,15 @@ static void sweep_one(const SweepArm *a, SweepWork *w, const double *q0, const d
         if (count == a->max_substeps - 1) h = remaining;
         int gave_way;
         h = sweep_substep(a, w, v, locked, h, &gave_way);
-        const double *v_sub = gave_way ? w->v_sub : v;
+        const double *v_sub = w->v_sub;
         for (Py_ssize_t x = 0; x < nm; x++) touched[x] |= w->next.gap[x] <= a->margin;
         for (Py_ssize_t q = 0; q < jn; q++) w->deviated[q] |= v_sub[q] != v[q];
         const SweepPose swap = w->pose;
         w->pose = w->next, w->next = swap;
         double *tmp = w->q;
         w->q = w->q_new, w->q_new = tmp;
-        if (gave_way) { /* the next sub-step is sized on this one's velocity */
-            memcpy(w->pace, v_sub, jn * sizeof(double));
-            pace = w->pace;
-        } else {
-            pace = v;
-        }
+        memcpy(w->pace, v_sub, jn * sizeof(double)); /* the next sub-step is sized on this one's velocity */
+        pace = w->pace;
         done += h;
         if (waypoints && points < capacity) memcpy(waypoints + jn * points++, w->q, jn * sizeof(double));
     }
@@ -1175,7 +1175,7 @@ static void sweep_one(const SweepArm *a, SweepWork *w, const double *q0, const d
 /* Carve the work arrays of one arm of n modules among m obstacles out of one allocation. */
 static int sweep_work(SweepWork *w, Py_ssize_t n, Py_ssize_t m) {
     const Py_ssize_t jn = 2 * n, nm = n * m, nv = 2 * jn + 2 * nm;
-    const Py_ssize_t doubles = 2 * (12 * n + 4 * nm) + 6 * jn + 12 * n + 2 * nm * jn + 4 * nm + 4 * jn + nm * nv +
+    const Py_ssize_t doubles = 2 * (12 * n + 4 * nm) + 7 * jn + 12 * n + 2 * nm * jn + 4 * nm + 4 * jn + nm * nv +
                                3 * nv + 2 * nm * nm + 3 * nm + 1;
     const Py_ssize_t indices = 4 * nm + 1, chars = 4 * nm + jn + nv + 1;
     char *block = malloc(doubles * sizeof(double) + indices * sizeof(Py_ssize_t) + chars);
@@ -1195,7 +1195,8 @@ static int sweep_work(SweepWork *w, Py_ssize_t n, Py_ssize_t m) {
         CARVE(poses[p]->t, nm);
         CARVE(poses[p]->gap, nm);
     }
-    CARVE(w->q, jn), CARVE(w->q_new, jn), CARVE(w->v_sub, jn), CARVE(w->pace, jn), CARVE(w->low, jn);
+    CARVE(w->q, jn), CARVE(w->q_new, jn), CARVE(w->v_sub, jn), CARVE(w->pace, jn), CARVE(w->command, jn);
+    CARVE(w->low, jn);
     CARVE(w->high, jn), CARVE(w->speed, n), CARVE(w->allow, n), CARVE(w->chord, n), CARVE(w->spin, 3 * n);
     CARVE(w->total, 3 * n);
     CARVE(w->offset, 3 * n);

@@ -261,10 +261,10 @@ def _deepest_along_paths(batch: KinematicBatch, samples: int = 24) -> float:
     return deepest
 
 
-def _random_pushes(seed: int, arms: int, modules: int = 6, control_dt: float = 0.1):
+def _random_pushes(seed: int, arms: int, modules: int = 6, control_dt: float = 0.1, module=mdc_env.SIMULATION_MODULE):
     """Arms at random poses, each with a thin bar and a sphere just ahead of a random link, and full-speed commands."""
     rng = np.random.default_rng(seed)
-    arm = mdc_env.uniform_arm(modules)
+    arm = mdc_env.uniform_arm(modules, module)
     constants = core.ArmConstants.from_arm(arm)
     angles = rng.uniform(-0.6, 0.6, (arms, arm.num_modules, 2))
     _, origins, ee = core.frames(angles, constants)
@@ -293,20 +293,34 @@ def _random_pushes(seed: int, arms: int, modules: int = 6, control_dt: float = 0
     return batch, signs * constants.max_velocity, rng
 
 
-@pytest.mark.parametrize(("modules", "control_dt"), [(6, 0.05), (6, 0.1), (12, 0.3)])
-def test_no_link_ends_a_step_or_passes_mid_step_more_than_1mm_inside_an_obstacle(modules, control_dt):
-    batch, v, rng = _random_pushes(seed=modules, arms=48, modules=modules, control_dt=control_dt)
+@pytest.mark.parametrize(
+    ("modules", "control_dt", "module"),
+    [
+        (6, 0.05, mdc_env.SIMULATION_MODULE),
+        (6, 0.1, mdc_env.SIMULATION_MODULE),
+        (12, 0.3, mdc_env.SIMULATION_MODULE),
+        (4, 0.1, mdc_env.HARDWARE_MODULE),
+    ],
+    ids=["6-modules-0.05s", "6-modules-0.1s", "12-modules-0.3s", "hardware-0.1s"],
+)
+def test_no_link_ends_a_step_or_passes_mid_step_more_than_1mm_inside_an_obstacle(modules, control_dt, module):
+    batch, signs, rng = _random_pushes(seed=modules, arms=48, modules=modules, control_dt=control_dt, module=module)
     c = batch.constants
     for _ in range(8):
         if rng.random() < 0.3:  # now and then a module turns round
-            v = v * rng.choice([-1.0, 1.0], v.shape[:2])[..., None]
+            signs = signs * rng.choice([-1.0, 1.0], signs.shape[:2])[..., None]
         before = batch.angles.copy()
+        # Full speed as the actuators allow it (their braking keeps the commanded way within range).
+        v = limit_velocity(
+            signs, before, batch.velocities, c.joint_limit, c.max_velocity, c.max_acceleration, control_dt
+        )
         batch.step(v)
         assert batch.surface_gaps().min() >= -1e-3
         assert _deepest_along_paths(batch) <= 1e-3
-        # The reported velocities are the ones achieved, within the speed limits.
-        np.testing.assert_allclose(batch.velocities, (batch.angles - before) / batch.control_dt, atol=1e-12)
+        # The reported velocities are the ones achieved, within the speed and range limits.
+        np.testing.assert_allclose(batch.velocities, (batch.angles - before) / control_dt, atol=1e-12)
         assert (np.abs(batch.velocities) <= c.max_velocity + 1e-12).all()
+        assert (np.abs(batch.angles) <= c.joint_limit + 1e-12).all()
     assert batch.contacts().sum() > 0  # the pushes did reach the obstacles
 
 

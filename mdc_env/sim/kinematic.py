@@ -366,7 +366,7 @@ def sweep_arm(
             h = min(remaining, (allow / speeds).min())
         if count == _MAX_SUBSTEPS - 1:
             h = remaining
-        h, v_sub, q_new, pose_new = _substep(q, pose, gaps, v, h, allow, locked_joints, batch, obstacles)
+        h, v_sub, q_new, pose_new = _substep(q, pose, gaps, v, h, allow, locked_joints, deviated, batch, obstacles)
         gaps_new = batch.surface_gaps(pose_new)[0]
         touched |= gaps_new <= CONTACT_MARGIN
         deviated |= v_sub != v
@@ -388,13 +388,16 @@ def _substep(
     h: float,
     allow: np.ndarray,
     locked: np.ndarray,
+    deviated: np.ndarray,
     batch: KinematicBatch,
     obstacles: BatchObstacles,
 ) -> tuple[float, np.ndarray, np.ndarray, Geometry]:
     """A sub-step of ``h`` (fraction of the control step) from ``q``; returns ``(h, v_sub, q_new, pose_new)``.
 
     Pairs a link's predicted travel could close are watched: the velocity is the commanded
-    one given way to those it would close (:func:`_contact_velocity`). The sub-step is
+    one given way to those it would close (:func:`_contact_velocity`); joints a contact has
+    already pushed off their commanded way (``deviated``) go on at their command only as
+    far as their range allows, as against an end stop. The sub-step is
     shortened while a link's predicted travel at that velocity exceeds ``allow``, and taken
     again: shorter if a link travelled more than twice ``allow`` (the prediction was off),
     with more pairs watched if an unwatched one may have come within the margin on the way
@@ -409,10 +412,11 @@ def _substep(
         last = attempt == _MAX_RETRIES - 1
         tau = h * dt
         low, high = _joint_bounds(q, tau, c, locked)
+        command = np.where(deviated, np.minimum(np.maximum(v, low), high), v) if deviated.any() else v
         v_sub, active = _contact_velocity(
-            pose, gaps, watched, v, tau, low, high, forced, c, obstacles, batch.torque_cost
+            pose, gaps, watched, command, tau, low, high, forced, c, obstacles, batch.torque_cost
         )
-        if v_sub is not v:
+        if v_sub is not command:
             excess = (_SPEED_GROWTH * tau * _link_speeds(pose, c, v_sub) / allow).max()
             if excess > 1.0 + 1e-9 and not last:  # back-driven joints would carry a link farther than it may go
                 h /= excess
