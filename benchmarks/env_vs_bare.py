@@ -36,7 +36,7 @@ import mdc_env
 from benchmarks._timing import interleaved_samples, per_unit, print_machine, round_ratios
 from mdc_env.sim.pybullet import _GLOBAL_CFM
 
-SCENARIO = "paper_two_bars"
+SCENARIO = "paper_two_bars_clear"
 
 
 def _actions(steps: int) -> list[dict[str, np.ndarray]]:

@@ -84,7 +84,7 @@ def print_path_agreement() -> None:
     print("\nMDC end-effector paths, PyBullet vs kinematic (tests/test_kinematic.py asserts 1e-6 m)")
     print("| scenario | steps (PyBullet, kinematic) | largest distance (m) |")
     print("|---|---|---|")
-    for scenario in ("paper_reach", "paper_long_third_link", "paper_link_failure", "paper_two_bars"):
+    for scenario in ("paper_reach", "paper_long_third_link", "paper_link_failure", "paper_two_bars_clear"):
         a, b = mdc_path(scenario, "pybullet"), mdc_path(scenario, "kinematic")
         gap = np.linalg.norm(a - b, axis=1).max() if a.shape == b.shape else float("nan")
         print(f"| {scenario} | {len(a) - 1}, {len(b) - 1} | {gap:.1e} |")
@@ -99,7 +99,7 @@ def main() -> None:
     print(f"module-steps per second, median of {args.rounds} interleaved rounds; random actions")
     print(f"| scenario | PyBullet env | kinematic ×1 | kinematic batch {args.batch} | batch ÷ PyBullet |")
     print("|---|---|---|---|---|")
-    for scenario in ("random_reach", "paper_two_bars", "random_obstacles"):
+    for scenario in ("random_reach", "paper_two_bars_clear", "random_obstacles"):
         figures = interleaved(
             {
                 "pybullet": single_case(scenario, "pybullet", 60),

@@ -1,7 +1,7 @@
 """MDC controller cost per module-step, beside the env's own cost per module-step.
 
 The controller (``baselines/mdc.py``) runs on the PyBullet env's observations of
-``paper_two_bars`` (6 modules, 2 bars, so the avoidance branch runs too). Cases:
+``paper_two_bars_clear`` (6 modules, 2 bars, so the avoidance branch runs too). Cases:
 ``act`` on the observation dict (without and with broadcast messages) and
 ``predict`` on a ``(6, 18)`` batch; the env step under the same controller is timed
 in the same rounds, so the ratio says what share of a rollout MDC takes.
@@ -21,7 +21,7 @@ from benchmarks._timing import interleaved, per_unit, print_machine
 
 
 def _recorded_observations(steps: int, controller) -> list[dict[str, np.ndarray]]:
-    env = mdc_env.parallel_env(scenario="paper_two_bars", max_cycles=steps, terminate_on_success=False)
+    env = mdc_env.parallel_env(scenario="paper_two_bars_clear", max_cycles=steps, terminate_on_success=False)
     obs, _ = env.reset(seed=0)
     out = []
     while env.agents:
@@ -46,7 +46,7 @@ def main() -> None:
     observations = _recorded_observations(args.steps, plain)
     n = len(observations[0])
     matrices = [np.stack(list(obs.values())) for obs in observations]
-    env = mdc_env.parallel_env(scenario="paper_two_bars", max_cycles=10**9, terminate_on_success=False)
+    env = mdc_env.parallel_env(scenario="paper_two_bars_clear", max_cycles=10**9, terminate_on_success=False)
 
     def env_step() -> float:
         obs, _ = env.reset(seed=0)
@@ -83,7 +83,7 @@ def main() -> None:
         rounds=args.rounds,
     )
     env_cost = figures["env + mdc"] - figures["mdc act"]
-    print(f"µs per module-step, median of {args.rounds} interleaved rounds, paper_two_bars (6 modules)")
+    print(f"µs per module-step, median of {args.rounds} interleaved rounds, paper_two_bars_clear (6 modules)")
     print("| what | µs per module-step | ÷ env step alone |")
     print("|---|---|---|")
     print(f"| env step (PyBullet) alone | {env_cost * 1e6:.1f} | 1.00 |")

@@ -79,7 +79,7 @@ def main() -> None:
         sys.exit(0)
     panda, sim = panda_case(args.steps)
     cases = {"panda": panda}
-    for scenario in ("paper_reach", "paper_two_bars"):
+    for scenario in ("paper_reach", "paper_two_bars_clear"):
         cases[scenario] = ours_case(scenario, args.steps)
     figures = interleaved(cases, rounds=args.rounds)
     rate = {name: 1.0 / seconds for name, seconds in figures.items()}
@@ -87,7 +87,7 @@ def main() -> None:
     print("| env | physics step | substeps per env step | sim s / wall s | ÷ PandaReach-v3 |")
     print("|---|---|---|---|---|")
     print(f"| panda-gym PandaReach-v3 | {sim.timestep * 1000:g} ms | {sim.n_substeps} | {rate['panda']:.1f} | 1.00× |")
-    for scenario in ("paper_reach", "paper_two_bars"):
+    for scenario in ("paper_reach", "paper_two_bars_clear"):
         print(f"| mdc-env {scenario} | 10 ms | 10 | {rate[scenario]:.1f} | {rate[scenario] / rate['panda']:.2f}× |")
 
 

@@ -3,7 +3,7 @@
 For each PyBullet setting (solver, ``physics_dt`` i.e. substeps per 0.1 s control
 step, solver iterations) the script runs, on the same action sequences:
 
-* **tracking**: MDC on ``paper_reach`` and ``paper_two_bars`` plus a seeded random
+* **tracking**: MDC on ``paper_reach`` and ``paper_two_bars_clear`` plus a seeded random
   command sequence on ``random_reach``; the reference is the kinematic backend, which
   integrates the actuator-limited commanded velocity exactly, so ``tracking error =
   max |q_pybullet − q_kinematic|`` over every joint and step (rad) and the end
@@ -13,7 +13,7 @@ step, solver iterations) the script runs, on the same action sequences:
   middle joint into a sphere); ``penetration`` is the deepest the arm surface went
   into an obstacle (mm, from the env's ``min_clearance``), ``contact steps`` how many
   of the 90 steps reported a collision;
-* **cost**: wall time per env step (µs) on ``paper_two_bars`` under MDC, measured
+* **cost**: wall time per env step (µs) on ``paper_two_bars_clear`` under MDC, measured
   all settings interleaved, so the ratios to 0.01 s / 50 iterations are load-independent.
 
 Run: ``python -m benchmarks.physics_settings`` (about a minute on 2 cores).
@@ -128,7 +128,7 @@ def _contact_case(**env_kwargs) -> tuple[float, int]:
 
 def _cost_case(actions, **env_kwargs):
     """A timing case (see :func:`benchmarks._timing.interleaved`): seconds per env step replaying ``actions``."""
-    env = _make_env(scenario="paper_two_bars", max_cycles=len(actions), terminate_on_success=False, **env_kwargs)
+    env = _make_env(scenario="paper_two_bars_clear", max_cycles=len(actions), terminate_on_success=False, **env_kwargs)
 
     def run() -> float:
         env.reset(seed=0)
@@ -159,7 +159,7 @@ class Row:
 def measure(settings, steps: int, rounds: int) -> list[Row]:
     cases = {
         "paper_reach": _mdc_actions("paper_reach", steps),
-        "paper_two_bars": _mdc_actions("paper_two_bars", steps),
+        "paper_two_bars_clear": _mdc_actions("paper_two_bars_clear", steps),
         "random_reach": _random_actions(steps),
     }
     references = {name: _joint_path(name, acts, backend="kinematic") for name, acts in cases.items()}
@@ -175,7 +175,7 @@ def measure(settings, steps: int, rounds: int) -> list[Row]:
             ee = max(ee, float(np.linalg.norm(path - ref_path, axis=1).max()) * 1000.0)
         penetration, touching = _contact_case(**kwargs)
         rows.append(Row(solver, physics_dt, iterations, tracking, ee, penetration, touching, math.nan, math.nan))
-        timing[len(rows) - 1] = _cost_case(cases["paper_two_bars"], **kwargs)
+        timing[len(rows) - 1] = _cost_case(cases["paper_two_bars_clear"], **kwargs)
     # All settings timed in interleaved rounds, so their ratios are load-independent.
     seconds = interleaved(timing, rounds=rounds)
     default = next(i for i, (solver, dt, it) in enumerate(settings) if (solver, dt, it) == DEFAULT)

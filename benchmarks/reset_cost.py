@@ -20,7 +20,7 @@ import mdc_env
 from benchmarks._timing import interleaved, per_unit, print_machine
 from mdc_env.scenarios import make_scenario
 
-SCENARIOS = ("paper_reach", "paper_two_bars", "random_reach", "random_obstacles")
+SCENARIOS = ("paper_reach", "paper_two_bars_clear", "random_reach", "random_obstacles")
 
 
 def reset_case(scenario: str, resets: int, render_mode: str | None = None, rebuild: bool = False):
