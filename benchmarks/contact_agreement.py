@@ -8,7 +8,8 @@ PyBullet difference in percentage points (the kinematic backend's target: within
 
 Run: ``python -m benchmarks.contact_agreement --episodes 100`` (a few minutes on 2 cores);
 ``--control-dt 0.05`` sets the env's control period (default: the env's own), ``--avoidance
-repel off`` picks the modes.
+repel off`` picks the modes, ``--physics-dt 0.005`` PyBullet's time step (default 0.01 s; the
+kinematic backend has none).
 """
 
 from __future__ import annotations
@@ -33,10 +34,17 @@ def default_modes() -> list[str]:
 
 
 def measure(
-    avoidance: str, episodes: int, seed: int, scenario: str, control_dt: float | None
+    avoidance: str,
+    episodes: int,
+    seed: int,
+    scenario: str,
+    control_dt: float | None,
+    physics_dt: float | None = None,
 ) -> dict[str, dict[str, Any]]:
     """``aggregate()`` of MDC with ``avoidance`` on each backend, plus the run's wall time (s)."""
     env_kwargs: dict[str, Any] = {} if control_dt is None else {"control_dt": control_dt}
+    if physics_dt is not None:
+        env_kwargs["physics_dt"] = physics_dt
     summaries = {}
     for backend in BACKENDS:
         start = time.perf_counter()
@@ -67,17 +75,19 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scenario", default="blocking_bars")
     parser.add_argument("--control-dt", type=float, default=None, help="env control period (s); default: the env's")
+    parser.add_argument("--physics-dt", type=float, default=None, help="PyBullet's time step (s); default: the env's")
     parser.add_argument("--avoidance", nargs="+", choices=AVOIDANCE_MODES, default=None)
     args = parser.parse_args(argv)
     modes = args.avoidance or default_modes()
     print_machine()
     period = "the env's default" if args.control_dt is None else f"{args.control_dt} s"
-    print(f"MDC on {args.episodes} {args.scenario} episodes (seeds {args.seed}…), control period {period}")
+    physics = "" if args.physics_dt is None else f", PyBullet time step {args.physics_dt} s"
+    print(f"MDC on {args.episodes} {args.scenario} episodes (seeds {args.seed}…), control period {period}{physics}")
     print("| avoidance | figure | kinematic | PyBullet | kinematic − PyBullet |")
     print("|---|---|---|---|---|")
     timings = []
     for avoidance in modes:
-        summaries = measure(avoidance, args.episodes, args.seed, args.scenario, args.control_dt)
+        summaries = measure(avoidance, args.episodes, args.seed, args.scenario, args.control_dt, args.physics_dt)
         print("\n".join(table_rows(avoidance, summaries)), flush=True)
         timings.append(f"{avoidance}: " + ", ".join(f"{b} {summaries[b]['seconds']:.0f} s" for b in BACKENDS))
     print("\nwall time per mode: " + "; ".join(timings))
