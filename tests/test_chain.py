@@ -127,3 +127,19 @@ def test_chain_keeps_an_arm_clear_of_a_bar_that_goal_seeking_alone_hits():
     off_contacts, _ = _pressing_episode("off")
     chain_contacts, _ = _pressing_episode("chain")
     assert off_contacts > 0 and chain_contacts == 0
+
+
+@pytest.mark.slow
+def test_on_verified_blocking_bars_episodes_chain_stays_clear_where_repel_touches():
+    from baselines.evaluate import run_episodes
+    from baselines.obstacle_benchmark import verified_seeds
+
+    seeds = verified_seeds("blocking_bars", 12)
+
+    def clean(config: MDCConfig) -> int:
+        results = run_episodes(MDCController(config), "blocking_bars", len(seeds), seeds=seeds)
+        return sum(r.success_without_contact for r in results)
+
+    # Measured on these seeds (PyBullet, 0.05 s): chain 10 of 12, repel 1 of 12.
+    assert clean(MDCConfig(avoidance="chain")) >= 9
+    assert clean(MDCConfig(avoidance="repel")) <= 3
