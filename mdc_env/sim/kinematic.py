@@ -54,7 +54,18 @@ from mdc_env.arm import ArmSpec
 from mdc_env.core import ArmConstants, BatchObstacles, Geometry, frames, geometry
 from mdc_env.obstacles import Obstacle
 
-__all__ = ["CONTACT_MARGIN", "HOLD_GAP", "SUBSTEP_TRAVEL", "KinematicBatch", "KinematicSim", "travel_bounds"]
+__all__ = [
+    "CONTACT_MARGIN",
+    "HOLD_GAP",
+    "SUBSTEP_TRAVEL",
+    "KinematicBatch",
+    "KinematicSim",
+    "gap_rates",
+    "give_way",
+    "lever_matrix",
+    "sweep_arm",
+    "travel_bounds",
+]
 
 #: Gap (m) between a link surface and an obstacle surface at or under which they touch.
 CONTACT_MARGIN = 1e-3
@@ -119,7 +130,9 @@ class KinematicBatch:
 
     Joint arrays are ``(B, N, 2)`` with columns ``(θx, θy)`` (rad, rad/s).
     :attr:`pose` is the :class:`~mdc_env.core.Geometry` at the current angles (frames
-    and link ↔ obstacle distances), kept so the env does not compute it twice.
+    and link ↔ obstacle distances), kept so the env does not compute it twice. Contacts
+    and sliding as in the module docstring; :meth:`step_path` gives the joint-space path
+    each arm took in the last step, for checking it.
 
     Args:
         arm: the arm every slot of the batch uses.
@@ -294,11 +307,12 @@ class KinematicBatch:
         """``(K + 1, N, 2)`` joint angles (rad) arm ``row`` passed through in the last step, its start first.
 
         Between consecutive waypoints the joints moved in a straight line at constant rates.
-        Arms that came near an obstacle are recorded only while :attr:`record_paths` is set;
-        the others moved in one straight line.
+        Needs :attr:`record_paths` set before the step.
         """
+        if not self.record_paths:
+            raise RuntimeError("set record_paths = True before the step to keep its paths")
         path = self._paths.get(int(row))
-        if path is None:
+        if path is None:  # not swept: one straight line
             return np.stack([self._start[row], self.angles[row]])
         return path
 
