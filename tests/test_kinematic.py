@@ -458,3 +458,31 @@ def test_kinematic_and_pybullet_slide_along_a_bar_alike():
     assert first > 0 and (kin_contacts[first:] > 0).all() and (pb_contacts[first:] > 0).all()
     assert np.linalg.norm(kin_ee[-1] - kin_ee[first]) > 0.1  # slid along the bar, a long way
     assert np.linalg.norm(kin_ee - pb_ee, axis=1).max() < 2e-3
+
+
+class _WithoutSweep:
+    """The compiled kernels without ``contact_sweep``, as an older build has them."""
+
+    def __init__(self, compiled):
+        self._compiled = compiled
+
+    def __getattr__(self, name):
+        if name == "contact_sweep":
+            raise AttributeError(name)
+        return getattr(self._compiled, name)
+
+
+@pytest.mark.skipif(getattr(kernels.compiled, "contact_sweep", None) is None, reason="compiled kernels not built")
+def test_without_the_compiled_sweep_the_reference_steps_the_batch_alike(monkeypatch):
+    steps = []
+    for compiled in (kernels.compiled, _WithoutSweep(kernels.compiled)):
+        monkeypatch.setattr(kernels, "compiled", compiled)
+        batch, v, _ = _random_pushes(seed=3, arms=12)
+        for _ in range(3):
+            batch.step(v)
+        steps.append((batch.angles.copy(), batch.velocities.copy(), batch.contacts()))
+    (angles, velocities, contacts), (ref_angles, ref_velocities, ref_contacts) = steps
+    np.testing.assert_allclose(angles, ref_angles, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(velocities, ref_velocities, rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(contacts, ref_contacts)
+    assert contacts.sum() > 0
