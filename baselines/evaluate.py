@@ -55,7 +55,16 @@ from typing import Any
 import numpy as np
 
 from baselines.mdc import AVOIDANCE_MODES, MDCConfig, MDCController
-from baselines.plotting import Trajectory, plot_angles, plot_end_effector, plot_path, plot_summary, write_video
+from baselines.plotting import (
+    Trajectory,
+    plot_angles,
+    plot_end_effector,
+    plot_path,
+    plot_proximity,
+    plot_summary,
+    sensor_distances,
+    write_video,
+)
 from baselines.reference import DLSController, RandomPolicy, ZeroPolicy
 from mdc_env.arm import ModuleSpec
 from mdc_env.env import OBS_DIM, ModularArmEnv
@@ -391,6 +400,7 @@ def run_episode(
     ee = [np.asarray(info["end_effector"], dtype=float)]
     angles = [env.state()[: 2 * n].reshape(n, 2).astype(float)]
     times = [0.0]
+    proximity = [[bool(infos[a]["proximity"]) for a in env.possible_agents]]
     clearance = float(info["min_clearance"])
     contacts = contact_steps = contact_events = saturations = steps = 0
     touching = False  # the start pose is checked free of obstacles
@@ -413,6 +423,7 @@ def run_episode(
         if record:
             angles.append(env.state()[: 2 * n].reshape(n, 2).astype(float))
             times.append(float(info["time"]))
+            proximity.append([bool(infos[a]["proximity"]) for a in env.possible_agents])
         if time_to_goal is None and info["is_success"]:
             time_to_goal = float(info["time"])
         if frames is not None and steps % frame_every == 0:
@@ -430,6 +441,8 @@ def run_episode(
             arm=env.arm,
             obstacles=tuple(env.episode.obstacles),
             title=f"{name} on {env.scenario.name} (seed {seed})",
+            proximity=np.asarray(proximity, dtype=bool),
+            obstacle_distance=sensor_distances(env.arm, env.episode.obstacles, np.asarray(angles)),
         )
     success = time_to_goal is not None
     return EpisodeResult(
@@ -751,14 +764,18 @@ def write_csv(path: str | Path, results: Sequence[EpisodeResult]) -> Path:
 
 
 def write_figures(traj: Trajectory, directory: str | Path, stem: str) -> list[Path]:
-    """The three paper-style figures and the summary picture of one trajectory, as PNGs in ``directory``."""
+    """The three paper-style figures and the summary picture of one trajectory, as PNGs in ``directory``,
+    and ``<stem>_proximity.png`` (which sensors fired, when) if it recorded sensors near obstacles."""
     directory = Path(directory)
-    return [
+    paths = [
         plot_summary(traj, directory / f"{stem}.png"),
         plot_path(traj, directory / f"{stem}_path.png"),
         plot_angles(traj, directory / f"{stem}_angles.png"),
         plot_end_effector(traj, directory / f"{stem}_end_effector.png"),
     ]
+    if traj.obstacle_distance is not None and traj.obstacles:
+        paths.append(plot_proximity(traj, directory / f"{stem}_proximity.png"))
+    return paths
 
 
 def record_video(

@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mdc_env.arm import ArmSpec  # noqa: E402
+from mdc_env.core import ArmConstants, BatchObstacles, geometry  # noqa: E402
 from mdc_env.kinematics import forward_kinematics  # noqa: E402
 from mdc_env.obstacles import Bar, Obstacle  # noqa: E402
 
@@ -27,7 +28,9 @@ __all__ = [
     "plot_angles",
     "plot_end_effector",
     "plot_path",
+    "plot_proximity",
     "plot_summary",
+    "sensor_distances",
     "write_video",
 ]
 
@@ -37,7 +40,10 @@ class Trajectory:
     """One recorded episode: ``T + 1`` samples (the reset state and every step).
 
     ``times`` (s), ``angles`` ``(T+1, N, 2)`` rad, ``end_effector`` ``(T+1, 3)`` world m,
-    ``goal`` ``(3,)`` world m, the arm, the obstacles, and a title for figures.
+    ``goal`` ``(3,)`` world m, the arm, the obstacles, and a title for figures. Optionally the
+    sensors: ``proximity`` ``(T+1, N)`` bool, each module's sensor as the env reported it, and
+    ``obstacle_distance`` ``(T+1, N, M)`` m, link axis to each obstacle's surface
+    (:func:`sensor_distances`), which tells which obstacle a firing sensor sees.
     """
 
     times: np.ndarray
@@ -47,6 +53,18 @@ class Trajectory:
     arm: ArmSpec
     obstacles: tuple[Obstacle, ...]
     title: str = ""
+    proximity: np.ndarray | None = None
+    obstacle_distance: np.ndarray | None = None
+
+
+def sensor_distances(arm: ArmSpec, obstacles: Sequence[Obstacle], angles: np.ndarray) -> np.ndarray:
+    """``(T, N, M)`` m: every link axis to every obstacle surface at joint angles ``(T, N, 2)`` rad
+    (the distance the proximity sensors compare with their range)."""
+    angles = np.asarray(angles, dtype=float)
+    if not obstacles:
+        return np.zeros(angles.shape[:2] + (0,))
+    batch = BatchObstacles.from_lists([tuple(obstacles)] * angles.shape[0])
+    return geometry(angles, ArmConstants.from_arm(arm), batch).axis_distance
 
 
 def arm_points(arm: ArmSpec, angles: np.ndarray) -> np.ndarray:
@@ -98,13 +116,36 @@ def _equal_axes(ax, points: np.ndarray) -> None:
 
 def _draw_angles(axes: Sequence, traj: Trajectory) -> None:
     degrees = np.degrees(traj.angles)
+    firing = _firing(traj)
     for column, (ax, name) in enumerate(zip(axes, ("θx", "θy"), strict=False)):
         for i in range(degrees.shape[1]):
-            ax.plot(traj.times, degrees[:, i, column], label=f"module {i + 1}")
+            (line,) = ax.plot(traj.times, degrees[:, i, column], label=f"module {i + 1}")
+            if firing is not None and firing[:, i].any():
+                # A wide pale band under the curve while the module's sensor fires (fig. 6's hindered motions).
+                marked = np.where(firing[:, i], degrees[:, i, column], np.nan)
+                ax.plot(traj.times, marked, color=line.get_color(), linewidth=6, alpha=0.3, solid_capstyle="butt")
         ax.set_ylabel(f"{name} (deg)")
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel("time (s)" if firing is None else "time (s); wide pale band: the module's sensor fires")
     axes[0].legend(fontsize=7, ncol=3)
+
+
+def _firing(traj: Trajectory) -> np.ndarray | None:
+    """``(T+1, N)`` bool: each module's sensor fires (as recorded), or ``None`` without sensor data."""
+    if traj.proximity is not None:
+        return np.asarray(traj.proximity, dtype=bool)
+    if traj.obstacle_distance is not None:
+        return _sensed_obstacles(traj).any(axis=2)
+    return None
+
+
+def _sensed_obstacles(traj: Trajectory) -> np.ndarray:
+    """``(T+1, N, M)`` bool: module ``i``'s sensor fires with obstacle ``m`` inside its range."""
+    assert traj.obstacle_distance is not None
+    within = traj.obstacle_distance <= traj.arm.column("sensor_range")[None, :, None]
+    if traj.proximity is not None:
+        within &= np.asarray(traj.proximity, dtype=bool)[:, :, None]
+    return within
 
 
 def _draw_end_effector(axes: Sequence, traj: Trajectory) -> None:
@@ -171,6 +212,64 @@ def plot_summary(traj: Trajectory, path: str | Path, snapshots: int = 8) -> Path
     for ax in (top[0], bottom[0]):
         ax.tick_params(labelbottom=False)
     fig.suptitle(traj.title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+#: Obstacle colours of the sensor figure, in the episode's obstacle order (cycled).
+_OBSTACLE_COLOURS = ("tab:orange", "tab:purple", "tab:cyan", "tab:brown", "tab:pink", "tab:olive")
+
+
+def _obstacle_label(obstacle: Obstacle, index: int) -> str:
+    mm = 1000.0
+    if isinstance(obstacle, Bar):
+        mid = (np.array(obstacle.start) + np.array(obstacle.end)) / 2 * mm
+        return f"bar {index + 1} (centre {mid[0]:.0f}, {mid[1]:.0f}, {mid[2]:.0f} mm)"
+    centre = np.array(obstacle.center) * mm
+    return f"sphere {index + 1} (centre {centre[0]:.0f}, {centre[1]:.0f}, {centre[2]:.0f} mm)"
+
+
+def plot_proximity(traj: Trajectory, path: str | Path) -> Path:
+    """Which module's proximity sensor fired, on which obstacle, and when: one row per module
+    (the end effector's at the top), each obstacle's distance from the link axis over time, shaded
+    in the obstacle's colour while the module senses it. Needs ``traj.obstacle_distance``."""
+    if traj.obstacle_distance is None:
+        raise ValueError("the trajectory has no sensor data (record it with run_episode(..., record=True))")
+    mm = 1000.0
+    distance = traj.obstacle_distance * mm
+    sensed = _sensed_obstacles(traj)
+    n = traj.arm.num_modules
+    ranges = traj.arm.column("sensor_range") * mm
+    radii = traj.arm.column("radius") * mm
+    ceiling = 3.0 * float(ranges.max())
+    fig, axes = plt.subplots(n, 1, figsize=(7, 1.0 + 0.75 * n), sharex=True, squeeze=False)
+    for row, ax in enumerate(axes[:, 0]):
+        i = n - 1 - row  # the end effector's module on top, as the arm stands
+        for m, obstacle in enumerate(traj.obstacles):
+            colour = _OBSTACLE_COLOURS[m % len(_OBSTACLE_COLOURS)]
+            label = _obstacle_label(obstacle, m) if row == 0 else None
+            ax.plot(traj.times, np.minimum(distance[:, i, m], ceiling), color=colour, linewidth=1.2, label=label)
+            ax.fill_between(
+                traj.times,
+                0,
+                1,
+                where=sensed[:, i, m],
+                step="mid",
+                color=colour,
+                alpha=0.3,
+                transform=ax.get_xaxis_transform(),
+                linewidth=0,
+            )
+        ax.axhline(ranges[i], color="k", linestyle="--", linewidth=0.8)
+        ax.axhline(radii[i], color="k", linestyle=":", linewidth=0.8)
+        ax.set_ylim(0.0, ceiling)
+        ax.set_ylabel(f"module_{i}\n(link {i + 1})", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)", fontsize=8)
+    fig.supylabel(f"link axis → obstacle surface (mm, shown up to {ceiling:.0f}); shaded: sensed", fontsize=8)
+    fig.text(0.99, 0.005, "dashed: sensor range · dotted: link radius (contact)", ha="right", va="bottom", fontsize=7)
+    axes[0, 0].set_title(f"proximity sensors — {traj.title}", fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 

@@ -15,7 +15,10 @@ name                              what it is
 ``paper_long_third_link``         fig. 4b: as ``paper_reach`` with module 2 (third from the base) 300 mm long
 ``paper_link_failure``            fig. 4c: as ``paper_reach``; the module nearest the EE fails at t = 2 s
 ``paper_two_bars``                fig. 5: bars at (x=−200, z=300) and (x=0, z=150) mm, −300 ≤ y ≤ 300 mm,
-                                  EE from (450, 0, 386) mm to goal (150, 0, 500) mm
+                                  EE from (450, 0, 386) mm to goal (150, 0, 500) mm; a searched start pose
+                                  whose MDC path enters the lower bar's shell with links 2-3; 0.05 s
+``paper_two_bars_clear``          fig. 5's bars, start and goal from the uniformly bent start pose, whose MDC
+                                  path stays outside every shell (the old ``paper_two_bars``); 0.1 s
 ``random_reach``                  random start pose and a reachable random goal, no obstacles
 ``random_obstacles``              ``random_reach`` with 1–4 random bars and spheres clear of the start arm and the goal
 ``blocking_bars``                 random start and goal with 1–2 bars across the straight way to the goal (in the arm's way)
@@ -366,8 +369,52 @@ def _paper_reach_sampler(rng: np.random.Generator, arm: ArmSpec) -> Drawn:
     return _straight_along_minus_x(arm), PAPER_REACH_GOAL, ()
 
 
+#: ``paper_two_bars``' start pose of the arm it was searched on (six 100 mm modules on the default base):
+#: ``(θx, θy)`` rad per module from the base, the end effector at :data:`PAPER_TWO_BARS_START`, every link
+#: axis outside both bars' shells. Found by ``python -m baselines.paper_two_bars_search --seed 0`` (candidate
+#: 2490 of 2000 draws and 500 refinements): the best match to figs. 5-6's sensing it found. MDC's
+#: avoidance-off path (0.05 s) reaches the goal in 0.85 s without contact, the lower bar sensed by exactly
+#: module_1 and module_2 (links 2 and 3); no start found brings module_3-5 to the upper bar (see the
+#: search's docs). module_2 and module_3 are turned half a turn (θx, θy ≈ ±180°): the same link directions
+#: as a slight bend, with their frames rolled; no start without such a module entered any shell.
+PAPER_TWO_BARS_SEARCHED_POSE = np.array(
+    [
+        (-0.0025309045251853957, 0.8335657739881277),
+        (0.1780655110489461, -0.20902929209154023),
+        (-3.0193149696648693, -2.719235608707593),
+        (3.037671137248714, -3.030597749525003),
+        (-0.02116208738361586, -0.02179883940341754),
+        (-0.001494344005672494, -0.06726053135633178),
+    ]
+)
+
+
 def _paper_two_bars_sampler(rng: np.random.Generator, arm: ArmSpec) -> Drawn:
+    return _paper_two_bars_start(arm), PAPER_TWO_BARS_GOAL, PAPER_TWO_BARS
+
+
+def _paper_two_bars_clear_sampler(rng: np.random.Generator, arm: ArmSpec) -> Drawn:
     return _uniform_bend_pose(arm, PAPER_TWO_BARS_START), PAPER_TWO_BARS_GOAL, PAPER_TWO_BARS
+
+
+def _paper_two_bars_start(arm: ArmSpec) -> np.ndarray:
+    """The searched pose on the arm it was searched for; any other arm starts uniformly bent."""
+    if _has_searched_geometry(arm):
+        return PAPER_TWO_BARS_SEARCHED_POSE.copy()
+    return _uniform_bend_pose(arm, PAPER_TWO_BARS_START)
+
+
+def _has_searched_geometry(arm: ArmSpec) -> bool:
+    """Six 100 mm modules on the default base, with joint ranges that hold the searched pose (what puts its
+    end effector at the start; radii, sensor ranges, masses and rates do not move it)."""
+    pose = PAPER_TWO_BARS_SEARCHED_POSE
+    return (
+        arm.num_modules == len(pose)
+        and bool(np.all(arm.lengths == 0.100))
+        and arm.base_position == (0.0, 0.0, 0.0)
+        and np.allclose(arm.base_rotation, np.eye(3), rtol=0.0, atol=1e-12)
+        and bool(np.all(np.abs(pose) <= arm.column("joint_limit")[:, None]))
+    )
 
 
 def _random_reach(
@@ -566,16 +613,19 @@ _BASE: dict[str, Callable[[], Scenario]] = {
     ),
     "paper_two_bars": lambda: Scenario(
         "paper_two_bars",
-        "Fig. 5: two bars across y; the end effector goes from (450, 0, 386) mm to (150, 0, 500) mm.",
+        "Fig. 5: two bars across y; the end effector goes from (450, 0, 386) mm to (150, 0, 500) mm, from a "
+        "start pose searched so that MDC's avoidance-off path is sensed by links 2 and 3 on the lower bar "
+        "(baselines.paper_two_bars_search; other arms start uniformly bent).",
         _paper_arm(),
         _paper_two_bars_sampler,
+        control_dt=OBSTACLE_CONTROL_DT,
     ),
     "paper_two_bars_clear": lambda: Scenario(
         "paper_two_bars_clear",
         "Fig. 5's bars, start and goal from a uniformly bent start pose whose path stays outside every "
         "sensor shell (the project's paper_two_bars before its start pose was searched for).",
         _paper_arm(),
-        _paper_two_bars_sampler,
+        _paper_two_bars_clear_sampler,
     ),
     "random_reach": lambda: Scenario(
         "random_reach",
