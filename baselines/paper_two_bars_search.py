@@ -20,6 +20,14 @@ seed prints the same candidates and the same choice::
 
     python -m baselines.paper_two_bars_search --seed 0            # improvements and the choice
     python -m baselines.paper_two_bars_search --seed 0 --all      # every candidate
+
+Seed 0 (about 7 min on one core) chose candidate 2490, now ``PAPER_TWO_BARS_SEARCHED_POSE``:
+no upper bar, the lower bar sensed by exactly ``module_1`` and ``module_2``, contact-free, goal
+at 0.85 s, the same on PyBullet. The upper bar is out of reach of clean paths: none of the 762
+draws without a half-turned module (|θx| > 90°) entered any shell, and the 9 of 2000 that sensed
+the upper bar (all with four or more half-turned modules, whose θy joints turn away from the
+goal under eqs. 4-5) touched the bars, never reached the goal and had three to six modules on
+the lower bar.
 """
 
 from __future__ import annotations
