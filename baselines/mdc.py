@@ -350,8 +350,13 @@ class MDCController:
             held.append(own_constraint(point, float(obs[OBS["obstacle_distance"]][0]), length, cfg.chain.depth))
         lever = max(float(np.linalg.norm(obs[OBS["ee_position"]])), length)
         gain = cfg.chain.step_gain * cfg.tau_end_effector / self._control_dt  # τ_EE = control period / step_gain
+        goal = gain * self.goal_rates(obs)
+        if math.cos(float(angles[0])) < 0.0:
+            # Past a quarter turn in θx the θy joint turns about Rx(−θx)·ŷ ≈ −ŷ of the module's frame,
+            # so eq. 5's θy goal points the wrong way; the chain uses the axis it really has.
+            goal[1] = -goal[1]
         rates = chain_rates(
-            gain * self.goal_rates(obs),
+            goal,
             held,
             float(angles[0]),
             cfg.rated_speed,

@@ -143,3 +143,28 @@ def test_on_verified_blocking_bars_episodes_chain_stays_clear_where_repel_touche
     # Measured on these seeds (PyBullet, 0.05 s): chain 10 of 12, repel 1 of 12.
     assert clean(MDCConfig(avoidance="chain")) >= 9
     assert clean(MDCConfig(avoidance="repel")) <= 3
+
+
+def test_chain_turns_theta_y_about_the_axis_it_has_past_a_quarter_turn_of_theta_x():
+    env = mdc_env.parallel_env(scenario="random_reach", backend="kinematic")
+    observations, _ = env.reset(seed=1)
+    obs = observations["module_5"].copy()
+    controller = MDCController(avoidance="chain")
+    upright = controller.chain_module_action(obs)[0]
+    obs[OBS["joint_angles"]] = [np.pi - 0.1, obs[OBS["joint_angles"]][1]]  # θy's axis is now ≈ −ŷ
+    flipped = controller.chain_module_action(obs)[0]
+    assert upright[1] != 0 and np.sign(flipped[1]) == -np.sign(upright[1])
+    env.close()
+
+
+def test_chain_reaches_the_paper_two_bars_goal_without_contact():
+    env = mdc_env.parallel_env(scenario="paper_two_bars")
+    observations, _ = env.reset(seed=0)
+    controller = MDCController(avoidance="chain")
+    controller.reset(env)
+    contacts = 0
+    while env.agents:
+        observations, _, _, _, infos = env.step(controller.act(observations))
+        contacts += infos["module_0"]["collisions"]
+    assert infos["module_0"]["is_success"] and contacts == 0
+    env.close()
