@@ -115,7 +115,7 @@ def test_cli_plots_and_video_are_written_headless(tmp_path):
     results = evaluate_command(args, out=lambda _: None)
     names = sorted(p.name for p in figures.iterdir())
     stem = "mdc_paper_two_bars"
-    assert names == sorted(f"{stem}{suffix}.png" for suffix in ("", "_path", "_angles", "_end_effector"))
+    assert names == sorted(f"{stem}{suffix}.png" for suffix in ("", "_path", "_angles", "_end_effector", "_proximity"))
     for path in figures.iterdir():
         assert path.stat().st_size > 20_000
         assert iio.improps(path).shape[0] >= 400  # height in pixels

@@ -197,7 +197,7 @@ def test_same_seed_in_two_processes_gives_bitwise_identical_500_step_trajectorie
     assert first != other
 
 
-@pytest.mark.parametrize("scenario", ["paper_two_bars", "random_obstacles", "paper_link_failure"])
+@pytest.mark.parametrize("scenario", ["paper_two_bars_clear", "random_obstacles", "paper_link_failure"])
 def test_an_episode_in_a_restored_world_is_bitwise_the_one_after_a_fresh_build(make_env, scenario):
     # A reset into the world built last time restores PyBullet's snapshot of it instead of
     # rebuilding; whatever ran before (contacts, torque or motor mode, the regularised solver),
