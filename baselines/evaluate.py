@@ -693,8 +693,22 @@ def result_line(result: EpisodeResult) -> str:
         f"{result.policy} on {result.scenario} (seed {result.seed}): success={'yes' if result.success else 'no'}, "
         f"{reached}, final distance {result.final_distance_mm:.1f} mm, path {result.path_length_mm:.0f} mm"
         f"{clearance}, contacts {result.contacts} ({result.contact_events} events, {result.contact_time_s:.2f} s), "
-        f"failed modules {result.failed_modules}"
+        f"failed modules {result.failed_modules}{_planner_note(result)}"
     )
+
+
+def _planner_note(result: EpisodeResult) -> str:
+    """Why the planner did not move, when it did not: the goal (or start) it could not plan for."""
+    status = result.extra.get("planner_status")
+    if status in (None, "solved"):
+        return ""
+    reasons = {
+        "unreachable": "no collision-free pose puts the end effector at the goal "
+        f"({100 * result.goal_reach_fraction:.0f} % of the arm's reach from its base)",
+        "timeout": "no path found within the time budget",
+        "start_too_close": "the start pose is already inside the planner's safety margin",
+    }
+    return f"; planner: {status}, {reasons.get(status, 'no plan')}"
 
 
 # -- files ----------------------------------------------------------------------------------------------

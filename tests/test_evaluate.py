@@ -622,3 +622,12 @@ def test_reproduce_writes_the_paper_figures_and_table(tmp_path):
         assert (tmp_path / f"{stem}_blocking_bars_seed0.png").stat().st_size > 20_000
     assert json.loads((tmp_path / "results.json").read_text())["paper"][0]["summary"]["success_rate"] == 1.0
     assert data["command"].startswith("mdc-eval reproduce")
+
+
+def test_planner_on_an_unreachable_goal_says_so_in_one_line(capsys):
+    pytest.importorskip("ompl")
+    from baselines.evaluate import main
+
+    assert main(["--policy", "planner", "--env-kwargs", "goal=[5,0,0]", "--no-picture", "--backend", "kinematic"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "planner: unreachable, no collision-free pose puts the end effector at the goal" in line
