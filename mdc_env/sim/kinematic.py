@@ -51,7 +51,7 @@ import numpy as np
 
 from mdc_env import kernels
 from mdc_env.arm import ArmSpec
-from mdc_env.core import ArmConstants, BatchObstacles, Geometry, frames, geometry
+from mdc_env.core import ArmConstants, BatchObstacles, Geometry, _geometry_outputs, frames, geometry
 from mdc_env.obstacles import Obstacle
 
 __all__ = [
@@ -256,8 +256,8 @@ class KinematicBatch:
             self.angles,
             np.ascontiguousarray(v),
             np.ascontiguousarray(locked),
-            *_pose_arrays(self.pose),
-            *_pose_arrays(end),
+            *_geometry_outputs(self.pose),
+            *_geometry_outputs(end),
             *self._sweep_constants(),
             o.starts,
             o.directions,
@@ -322,18 +322,6 @@ class KinematicBatch:
         if self._touched.shape == touching.shape:
             touching |= self._touched
         return np.einsum("bnm->bn", touching.astype(np.int64))  # over the short last axis: 3x faster than .sum
-
-
-def _pose_arrays(pose: Geometry) -> tuple[np.ndarray, ...]:
-    """A :class:`Geometry`'s arrays in the ``contact_sweep`` kernel's order."""
-    return (
-        pose.rotations,
-        pose.origins,
-        pose.end_effector,
-        pose.axis_distance,
-        pose.axis_parameter,
-        pose.core_parameter,
-    )
 
 
 def sweep_arm(
