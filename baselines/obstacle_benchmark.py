@@ -28,7 +28,15 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from baselines.evaluate import _json_ready, aggregate, format_table, make_policy, run_episodes, table_row
+from baselines.evaluate import (
+    _json_ready,
+    aggregate,
+    format_table,
+    make_policy,
+    read_seeds_file,
+    run_episodes,
+    table_row,
+)
 from baselines.mdc import MDCConfig
 
 __all__ = ["OBSTACLE_ROWS", "VERIFIED_SETS", "ObstacleRow", "obstacle_section"]
@@ -80,7 +88,7 @@ OBSTACLE_ROWS: tuple[ObstacleRow, ...] = (
 
 def verified_seeds(scenario: str, limit: int | None = None) -> list[int]:
     """The verified seeds of ``scenario`` (the first ``limit`` of them if given)."""
-    seeds = [int(s) for s in json.loads(VERIFIED_SETS[scenario].read_text())["verified_seeds"]]
+    seeds = read_seeds_file(VERIFIED_SETS[scenario], scenario)
     return seeds[:limit] if limit is not None else seeds
 
 

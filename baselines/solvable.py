@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines.evaluate import run_episode
+from baselines.evaluate import read_seeds_file, run_episode
 from baselines.planner import DEFAULT_MARGIN_M, STATUSES, SWEEP_RESOLUTION_M, PlannerController
 from mdc_env.env import ModularArmEnv
 from mdc_env.obstacles import Bar, Sphere
@@ -156,12 +156,12 @@ def _source_revision() -> dict[str, Any] | None:
 
 
 def load_verified_seeds(path: str | Path) -> list[int]:
-    """The verified seed list of a file written by this command (planner solved, executed contact-free)."""
-    data = json.loads(Path(path).read_text())
-    seeds = data.get("verified_seeds") if isinstance(data, dict) else None
-    if not isinstance(seeds, list) or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
-        raise ValueError(f"{path} has no 'verified_seeds' list of integers")
-    return list(seeds)
+    """The verified seed list of a file written by this command (planner solved, executed contact-free);
+    read and checked by :func:`baselines.evaluate.read_seeds_file`, ``ValueError`` naming the file if bad."""
+    try:
+        return read_seeds_file(path)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
 
 
 def stale_seeds(path: str | Path, seeds: Sequence[int] | None = None) -> list[int]:
