@@ -61,7 +61,7 @@ Obstacle avoidance (``avoidance=``)
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -234,10 +234,8 @@ class MDCController:
         frame; this module maps them into its own with its own link length. The returned
         requests are in this module's frame, for its base-side neighbour.
         """
-        obs = np.asarray(obs, dtype=float)
-        if obs.shape != (OBS_DIM,):
-            raise ValueError(f"a module observation has shape ({OBS_DIM},), got {obs.shape}")
-        if obs[OBS["healthy"]][0] < 0.5:
+        obs, healthy = _module_observation(obs)
+        if not healthy:
             return np.zeros(2), []  # a failed module's brake is locked; it neither moves nor relays
         cfg = self.config
         rated = cfg.rated_speed
@@ -304,27 +302,11 @@ class MDCController:
         count is one larger: that is how the modules are wired, no global index is used.
         """
         if self.config.avoidance == "chain":
-            return self._chain_act(observations)
+            # Constraints travel from the end effector towards the base, one hop per module.
+            return _down_the_chain(observations, self.chain_module_action, None)
         if not self.config.broadcast:
             return {agent: self.module_action(obs)[0].astype(np.float32) for agent, obs in observations.items()}
-        by_hops = sorted(observations, key=lambda a: float(observations[a][OBS["hops_to_end_effector"]][0]))
-        actions: dict[str, np.ndarray] = {}
-        inbox: tuple[AvoidanceRequest, ...] = ()
-        for agent in by_hops:
-            action, outgoing = self.module_action(observations[agent], inbox)
-            actions[agent] = action.astype(np.float32)
-            inbox = tuple(outgoing)  # the wire to the next module towards the base
-        return actions
-
-    def _chain_act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The chain avoider: constraints travel from the end effector towards the base, one hop per module."""
-        by_hops = sorted(observations, key=lambda a: float(observations[a][OBS["hops_to_end_effector"]][0]))
-        actions: dict[str, np.ndarray] = {}
-        wire: tuple[tuple[Constraint, ...], np.ndarray] | None = None  # (constraints, sender angles)
-        for agent in by_hops:
-            action, wire = self.chain_module_action(observations[agent], wire)
-            actions[agent] = action.astype(np.float32)
-        return actions
+        return _down_the_chain(observations, lambda obs, inbox: self.module_action(obs, tuple(inbox)), ())
 
     def chain_module_action(
         self, obs: np.ndarray, received: tuple[tuple[Constraint, ...], np.ndarray] | None = None
@@ -336,10 +318,8 @@ class MDCController:
         sent on is this module's constraints in its own frame and its angles. A failed module neither
         moves nor relays.
         """
-        obs = np.asarray(obs, dtype=float)
-        if obs.shape != (OBS_DIM,):
-            raise ValueError(f"a module observation has shape ({OBS_DIM},), got {obs.shape}")
-        if obs[OBS["healthy"]][0] < 0.5:
+        obs, healthy = _module_observation(obs)
+        if not healthy:
             return np.zeros(2), None
         cfg = self.config
         length = float(obs[OBS["link_length"]][0])
@@ -372,3 +352,25 @@ class MDCController:
         control_dt = getattr(getattr(env, "parallel", env), "control_dt", None)
         if control_dt is not None:
             self._control_dt = float(control_dt)
+
+
+def _module_observation(obs: np.ndarray) -> tuple[np.ndarray, bool]:
+    """One module's observation as float64, checked for shape, and whether the module is healthy."""
+    obs = np.asarray(obs, dtype=float)
+    if obs.shape != (OBS_DIM,):
+        raise ValueError(f"a module observation has shape ({OBS_DIM},), got {obs.shape}")
+    return obs, bool(obs[OBS["healthy"]][0] >= 0.5)
+
+
+def _down_the_chain(
+    observations: Mapping[str, np.ndarray], module_step: Callable[[np.ndarray, Any], tuple[np.ndarray, Any]], wire: Any
+) -> dict[str, np.ndarray]:
+    """Every module's action, computed from the end effector towards the base: ``module_step(obs, wire)``
+    returns a module's action and what it sends down the wire to its base-side neighbour (the module
+    whose observed hop count is one larger; no global index is used)."""
+    by_hops = sorted(observations, key=lambda a: float(observations[a][OBS["hops_to_end_effector"]][0]))
+    actions: dict[str, np.ndarray] = {}
+    for agent in by_hops:
+        action, wire = module_step(observations[agent], wire)
+        actions[agent] = action.astype(np.float32)
+    return actions
