@@ -30,8 +30,9 @@ paper notes the end effector may move away from the goal while negotiating obsta
 with a distant goal "the base links will drive the manipulator past the obstacle, retracting the
 end effector first". With ``detour > 0`` a module whose goal rate is mostly blocked by a
 constraint keeps that blocked magnitude and turns it into the constraint's tangent direction (in
-its own two joint rates: the direction perpendicular to ``g_j``), choosing the side that keeps
-its goal rate's sign, so the link slides round the bar instead of stopping at it.
+its own two joint rates: the direction perpendicular to ``g_j``), on the side its joints already
+move (from rest, the side of its unblocked goal rate), so the link slides round the bar instead of
+stopping at it.
 
 All quantities are SI (m, rad, rad/s); the functions here are pure and act on one module.
 """
@@ -158,7 +159,7 @@ def chain_rates(
     cap = config.cruise_speed * rated
     if lever > 0.0:
         cap = min(cap, config.link_speed / lever)
-    rates = _clip_norm(np.asarray(goal_rates, dtype=float), cap)
+    rates = _clip_peak(np.asarray(goal_rates, dtype=float), cap)
     if not constraints:
         return rates
     gradients = [distance_gradient(c.arm_point, c.obstacle_point, theta_x) for c in constraints]
@@ -222,7 +223,7 @@ def _detour(
     return share * size * tangent
 
 
-def _clip_norm(rates: np.ndarray, cap: float) -> np.ndarray:
+def _clip_peak(rates: np.ndarray, cap: float) -> np.ndarray:
     """Each joint within ±cap, the direction kept."""
     peak = float(np.max(np.abs(rates)))
     return rates * (cap / peak) if peak > cap else rates
