@@ -65,25 +65,27 @@ GROWTH_SWEEP = (1.0, 1.2)
 
 def _paper_section(out: Path, log) -> tuple[str, list[dict[str, Any]]]:
     rows, records = [], []
+
+    def run(label: str, policy: Any, scenario: str, figures: str | None = None) -> None:
+        """One seed-0 episode: its table row and record, and its figures under the stem ``figures``."""
+        results = run_episodes(policy, scenario, 1, 0, label=label, record_first=figures is not None)
+        rows.append(table_row(label, scenario, aggregate(results)))
+        records.append(_record(label, scenario, results))
+        if figures is not None:
+            assert results[0].trajectory is not None
+            for path in write_figures(results[0].trajectory, out, figures):
+                log(f"wrote {path}")
+
     for scenario in PAPER_SCENARIOS:
-        results = run_episodes(MDCController(), scenario, 1, 0, label="mdc", record_first=True)
-        traj = results[0].trajectory
-        assert traj is not None
-        for path in write_figures(traj, out, f"mdc_{scenario}"):
-            log(f"wrote {path}")
-        rows.append(table_row("mdc", scenario, aggregate(results)))
-        records.append(_record("mdc", scenario, results))
+        run("mdc", MDCController(), scenario, f"mdc_{scenario}")
     for label, config in MDC_VARIANTS:
         if config == MDCConfig():
             continue  # the default is the paper_two_bars row above
-        results = run_episodes(MDCController(config), "paper_two_bars", 1, 0, label=label)
-        rows.append(table_row(label, "paper_two_bars", aggregate(results)))
-        records.append(_record(label, "paper_two_bars", results))
+        figures = "mdc-chain_paper_two_bars" if config.avoidance == "chain" else None
+        run(label, MDCController(config), "paper_two_bars", figures)
     for label, policy in (("dls", DLSController()),):
         for scenario in PAPER_SCENARIOS:
-            results = run_episodes(policy, scenario, 1, 0, label=label)
-            rows.append(table_row(label, scenario, aggregate(results)))
-            records.append(_record(label, scenario, results))
+            run(label, policy, scenario)
     pictures = (
         ("mdc-off", MDCConfig(avoidance="off")),
         ("mdc-repel-broadcast", MDCConfig(broadcast=True)),
@@ -93,20 +95,10 @@ def _paper_section(out: Path, log) -> tuple[str, list[dict[str, Any]]]:
         traj = run_episodes(MDCController(config), "blocking_bars", 1, 0, label=stem, record_first=True)[0].trajectory
         assert traj is not None
         log(f"wrote {plot_summary(traj, out / f'{stem}_blocking_bars_seed0.png')}")
-    chain = MDCController(avoidance="chain")
-    traj = run_episodes(chain, "paper_two_bars", 1, 0, label="mdc avoidance=chain", record_first=True)[0].trajectory
-    assert traj is not None
-    for path in write_figures(traj, out, "mdc-chain_paper_two_bars"):
-        log(f"wrote {path}")
-    for stem, policy in (("mdc", MDCController()), ("mdc-chain", chain)):
+    for stem, policy in (("mdc", MDCController()), ("mdc-chain", MDCController(avoidance="chain"))):
         video, count = record_video(policy, "paper_two_bars", 0, out / f"{stem}_paper_two_bars.gif", frame_every=2)
         log(f"wrote {video} ({count} frames)")
-    results = run_episodes(MDCController(), "paper_two_bars_clear", 1, 0, label="mdc", record_first=True)
-    rows.append(table_row("mdc", "paper_two_bars_clear", aggregate(results)))
-    records.append(_record("mdc", "paper_two_bars_clear", results))
-    assert results[0].trajectory is not None
-    for path in write_figures(results[0].trajectory, out, "mdc_paper_two_bars_clear"):
-        log(f"wrote {path}")
+    run("mdc", MDCController(), "paper_two_bars_clear", "mdc_paper_two_bars_clear")
     return format_table(rows, markdown=True), records
 
 
