@@ -40,7 +40,6 @@ import csv
 import io
 import json
 import math
-import numbers
 import os
 import sys
 import tempfile
@@ -66,9 +65,10 @@ from baselines.plotting import (
     write_video,
 )
 from baselines.reference import DLSController, RandomPolicy, ZeroPolicy
-from mdc_env.arm import ModuleSpec
+from mdc_env.arguments import MODULE_FIELDS as MODULE_FIELDS
+from mdc_env.arguments import env_arguments
 from mdc_env.env import OBS_DIM, ModularArmEnv
-from mdc_env.scenarios import SCENARIOS, make_scenario
+from mdc_env.scenarios import SCENARIOS
 from mdc_env.sim import BACKENDS
 
 __all__ = [
@@ -231,10 +231,6 @@ def _set_torch_threads(count: int) -> None:
 
 
 # -- env arguments -----------------------------------------------------------------------------------
-#: ModuleSpec fields an env-kwargs entry may set for every module (``sensor_range=0.1``).
-MODULE_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(ModuleSpec) if f.name != "name")
-
-
 def parse_env_kwargs(items: Sequence[str]) -> dict[str, Any]:
     """``["control_dt=0.05", "lengths=[0.1, 0.3]"]`` → ``{"control_dt": 0.05, "lengths": [0.1, 0.3]}``.
 
@@ -259,52 +255,6 @@ def _literal(raw: str) -> Any:
         return ast.literal_eval(raw)
     except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
         return raw
-
-
-def env_arguments(scenario: str, kwargs: Mapping[str, Any]) -> dict[str, Any]:
-    """``ModularArmEnv`` keyword arguments with the module conveniences turned into ``modules``.
-
-    ``<ModuleSpec field>=value`` changes that field of every module and ``lengths=[…]`` sets
-    one link length per module (its length is the module count), starting from the
-    scenario's own modules (so ``paper_long_third_link`` keeps its long link unless told), or
-    from copies of its first module when ``num_modules`` changes the count, as the env does.
-    Everything else passes through for the env to check. Raises ``ValueError``/``TypeError``
-    naming the field.
-    """
-    changes = {key: kwargs[key] for key in MODULE_FIELDS if key in kwargs}
-    passed = {key: value for key, value in kwargs.items() if key not in MODULE_FIELDS and key != "lengths"}
-    if not changes and "lengths" not in kwargs:
-        return passed
-    named = next(iter(changes), "lengths")
-    for key in ("module", "modules"):
-        if key in passed:
-            raise ValueError(f"{key} cannot be combined with {named}")
-    if "length" in changes and "lengths" in kwargs:
-        raise ValueError("give either length (every module) or lengths (one per module), not both")
-    modules = make_scenario(scenario).arm.modules
-    count = _module_count(passed.pop("num_modules", None), kwargs.get("lengths"))
-    if count is not None and count != len(modules):
-        modules = (modules[0],) * count
-    modules = tuple(m.with_changes(**changes) for m in modules)
-    if "lengths" in kwargs:
-        modules = tuple(m.with_changes(length=length) for m, length in zip(modules, kwargs["lengths"], strict=True))
-    passed["modules"] = modules
-    return passed
-
-
-def _module_count(num_modules: Any, lengths: Any) -> int | None:
-    """The module count asked for by ``num_modules`` and/or ``lengths`` (``None``: the scenario's)."""
-    if num_modules is not None and (
-        isinstance(num_modules, bool) or not isinstance(num_modules, numbers.Integral) or num_modules < 1
-    ):
-        raise ValueError(f"num_modules must be a positive integer, got {num_modules!r}")
-    if lengths is None:
-        return num_modules
-    if not isinstance(lengths, (list, tuple)) or not lengths:
-        raise ValueError(f"lengths must be a non-empty list of link lengths in metres, got {lengths!r}")
-    if num_modules is not None and num_modules != len(lengths):
-        raise ValueError(f"lengths has {len(lengths)} entries but num_modules is {num_modules}")
-    return len(lengths)
 
 
 def make_env(scenario: str, env_kwargs: Mapping[str, Any] | None = None, **extra: Any) -> ModularArmEnv:

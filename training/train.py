@@ -6,6 +6,8 @@ Examples::
     mdc-train --algo ppo --env centralized --scenario random_reach            # mdc_env/ModularArm-v0
     mdc-train --algo sac --env goal --scenario random_reach                   # SAC + HER, ModularArmGoal-v0
     mdc-train --resume runs/ppo/random_reach_1 --timesteps 4e6                # continue to 4M in total
+    mdc-train --scenario blocking_bars --init-from models/ppo_shared_random_reach.zip --init-log-std -1.0
+    mdc-train --seeds 0-4 --jobs 2                                              # one run per seed
 
 ``--env shared`` (default) trains one policy shared by every module through
 :class:`training.bridge.ModuleVecEnv`; timesteps then count **module-samples** (one
@@ -17,12 +19,18 @@ Every run writes ``runs/<algo>[_<env>]/<scenario>_<n>/``: ``config.yml`` (resolv
 settings and versions), ``command.txt`` (the exact command lines, one per session),
 ``tb/`` (TensorBoard), ``progress*.csv``, ``checkpoints/``, ``eval.csv`` (learned vs
 MDC on the same seeds), ``best_model.zip``, ``final_model.zip`` and ``summary.json``
-(wall time, timesteps, throughput, final evaluation).
+(wall time, timesteps, throughput, final evaluation). ``--init-from`` starts a run from a
+saved model's weights, the ``curriculum`` key trains on scenario mixtures that change
+during the run (:mod:`training.curriculum`), ``normalize_reward`` wraps the env in
+``VecNormalize`` and ``--seeds`` trains one run per seed (:mod:`training.sweep`).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import hashlib
+import inspect
 import json
 import math
 import platform
@@ -45,9 +53,12 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
 import mdc_env
+from mdc_env.arguments import env_arguments
+from training import callbacks as training_callbacks
+from training import curriculum, sweep
 from training.bridge import ModuleVecEnv, default_start_method
 from training.callbacks import ComparisonEvalCallback, TqdmProgressCallback, mdc_evaluator
 from training.evaluation import run_gym_episodes, run_module_episodes, shared_actor
@@ -85,9 +96,15 @@ RUN_KEYS = (
     "save_replay_buffer",
     "step_penalty",
     "mixed_modules",
+    "curriculum",
+    "normalize_reward",
+    "normalize_kwargs",
+    "init_from",
+    "init_log_std",
 )
 _ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU, "leaky_relu": torch.nn.LeakyReLU}
 _GYM_ONLY_KWARGS = ("reward_type",)  # GoalArmEnv arguments the parallel env (MDC) does not take
+VECNORMALIZE_FILE = "vecnormalize.pkl"
 
 
 # -- hyperparameters --------------------------------------------------------------------------
@@ -184,11 +201,23 @@ def algo_kwargs(params: Mapping[str, Any]) -> dict[str, Any]:
 
 # -- environments ------------------------------------------------------------------------------
 def env_kwargs_for(scenario: str, params: Mapping[str, Any], evaluation: bool = False) -> dict[str, Any]:
-    """Keyword arguments of one env: the scenario plus ``env_kwargs`` (and ``eval_env_kwargs`` for evaluation)."""
+    """Keyword arguments of one env: the scenario plus ``env_kwargs`` (and ``eval_env_kwargs`` for evaluation).
+
+    The module conveniences of :func:`mdc_env.arguments.env_arguments` (``sensor_range=0.1``,
+    ``lengths=[…]``) stay as given here; :func:`resolved` turns them into ``modules``.
+    """
     kwargs = {"scenario": scenario, **dict(params.get("env_kwargs") or {})}
     if evaluation:
         kwargs.update(params.get("eval_env_kwargs") or {})
     return kwargs
+
+
+def resolved(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """``kwargs`` (with ``scenario``) with the module conveniences turned into ``modules``; others unchanged."""
+    try:
+        return env_arguments(kwargs["scenario"], kwargs)
+    except (TypeError, ValueError) as exc:
+        raise SystemExit(f"mdc-train: env_kwargs: {exc}") from exc
 
 
 def _batched_vec_env(kwargs: Mapping[str, Any], num_arms: int) -> VecEnv:
@@ -197,36 +226,39 @@ def _batched_vec_env(kwargs: Mapping[str, Any], num_arms: int) -> VecEnv:
         from mdc_env import vector
     except ImportError as exc:
         raise SystemExit("--vec batched needs mdc_env/vector.py (the batched kinematic backend)") from exc
-    return vector.make_vec_env(num_arms=num_arms, **kwargs)
+    return vector.make_vec_env(num_arms=num_arms, **resolved(kwargs))
 
 
-def build_env(env: str, scenario: str, params: Mapping[str, Any]) -> VecEnv:
-    """The training VecEnv for ``--env`` (``shared``, ``centralized`` or ``goal``), with ``step_penalty`` if set."""
-    venv = _base_env(env, scenario, params)
+def build_env(env: str, scenario: str, params: Mapping[str, Any], stage: curriculum.Stage | None = None) -> VecEnv:
+    """The training VecEnv for ``--env`` (``shared``, ``centralized`` or ``goal``), with ``step_penalty`` if set.
+
+    ``stage`` (shared env only) replaces ``scenario`` by that curriculum stage's mixture.
+    """
+    venv = _base_env(env, scenario, params, stage)
     penalty = float(params.get("step_penalty", 0.0))
     return StepPenalty(venv, penalty) if penalty > 0 else venv
 
 
-def _base_env(env: str, scenario: str, params: Mapping[str, Any]) -> VecEnv:
+def _base_env(env: str, scenario: str, params: Mapping[str, Any], stage: curriculum.Stage | None) -> VecEnv:
     kwargs = env_kwargs_for(scenario, params)
     workers = int(params.get("n_workers", 0))
     start_method = params.get("start_method") or default_start_method()
     if env == "shared":
         arms = int(params.get("n_arms", 1))
         mixed = params.get("mixed_modules")
-        batched = params.get("vec", "arms") == "batched"
-        if mixed:
+        if stage is not None:
+            parts = [
+                ({**kwargs, "scenario": name}, n) for name, n in curriculum.split_arms(stage.scenarios, arms).items()
+            ]
+        elif mixed:
             # n_arms arms of every listed module count: one policy for several morphologies.
-            per_size = [{**kwargs, "num_modules": int(n)} for n in mixed]
-            if batched:
-                return ConcatVecEnv([_batched_vec_env(kw, arms) for kw in per_size])
-            per_arm = [kw for kw in per_size for _ in range(arms)]
-            return ModuleVecEnv(per_arm, num_workers=workers, start_method=start_method)
-        if batched:
-            return _batched_vec_env(kwargs, arms)
-        return ModuleVecEnv(kwargs, num_arms=arms, num_workers=workers, start_method=start_method)
+            parts = [({**kwargs, "num_modules": int(n)}, arms) for n in mixed]
+        else:
+            parts = [(kwargs, arms)]
+        return _shared_env(parts, params.get("vec", "arms") == "batched", workers, start_method)
     env_id = ENV_IDS[env]
     n_envs = int(params.get("n_envs", 1))
+    kwargs = resolved(kwargs)
     if workers > 0:
         return make_vec_env(
             env_id,
@@ -238,9 +270,175 @@ def _base_env(env: str, scenario: str, params: Mapping[str, Any]) -> VecEnv:
     return make_vec_env(env_id, n_envs=n_envs, env_kwargs=kwargs, vec_env_cls=DummyVecEnv)
 
 
+def _shared_env(parts: Sequence[tuple[dict[str, Any], int]], batched: bool, workers: int, start_method: str) -> VecEnv:
+    """One slot per module of ``arms`` arms of each ``(env kwargs, arms)`` part, parts side by side."""
+    if batched:
+        venvs = [_batched_vec_env(kw, arms) for kw, arms in parts]
+        return venvs[0] if len(venvs) == 1 else ConcatVecEnv(venvs)
+    if len(parts) == 1:
+        kw, arms = parts[0]
+        return ModuleVecEnv(resolved(kw), num_arms=arms, num_workers=workers, start_method=start_method)
+    per_arm = [resolved(kw) for kw, arms in parts for _ in range(arms)]
+    return ModuleVecEnv(per_arm, num_workers=workers, start_method=start_method)
+
+
+def _module_count(kwargs: Mapping[str, Any]) -> int:
+    """Modules of the arm ``kwargs`` (with ``scenario``) builds."""
+    arguments = resolved(kwargs)
+    if arguments.get("modules") is not None:
+        return len(arguments["modules"])
+    if arguments.get("num_modules") is not None:
+        return int(arguments["num_modules"])
+    return mdc_env.make_scenario(arguments["scenario"]).arm.num_modules
+
+
+def parse_stages(env: str, params: Mapping[str, Any]) -> tuple[curriculum.Stage, ...] | None:
+    """The run's curriculum (None without the key), checked; ``SystemExit`` naming the stage and field."""
+    raw = params.get("curriculum")
+    if raw is None:
+        return None
+    if env != "shared":
+        raise SystemExit("mdc-train: curriculum works with the shared env only (--env shared)")
+    if params.get("mixed_modules"):
+        raise SystemExit("mdc-train: curriculum cannot be combined with mixed_modules")
+    arms = int(params.get("n_arms", 1))
+    try:
+        stages = curriculum.parse_curriculum(raw, mdc_env.SCENARIOS, arms)
+    except ValueError as exc:
+        raise SystemExit(f"mdc-train: {exc}") from exc
+    # SB3's set_env keeps the number of slots: every stage must have as many (arms x modules).
+    kwargs = dict(params.get("env_kwargs") or {})
+    slots = [
+        sum(
+            n * _module_count({**kwargs, "scenario": name})
+            for name, n in curriculum.split_arms(s.scenarios, arms).items()
+        )
+        for s in stages
+    ]
+    for i, count in enumerate(slots):
+        if count != slots[0]:
+            raise SystemExit(
+                f"mdc-train: curriculum[{i}].scenarios: {count} slots (arms x modules) but stage 0 has {slots[0]}; "
+                "every stage needs the same number"
+            )
+    return stages
+
+
+def _normalize_kwargs(algo: str, params: Mapping[str, Any]) -> dict[str, Any]:
+    """``VecNormalize`` arguments for ``normalize_reward``: rewards only, discounted with the algorithm's gamma."""
+    extra = params.get("normalize_kwargs") or {}
+    if not isinstance(extra, Mapping):
+        raise SystemExit(f"mdc-train: normalize_kwargs must be a mapping, got {extra!r}")
+    for key in ("norm_obs", "norm_reward", "training"):
+        if key in extra:
+            raise SystemExit(f"mdc-train: normalize_kwargs.{key} is fixed (observations stay raw, rewards normalized)")
+    gamma = params.get("gamma", inspect.signature(ALGOS[algo]).parameters["gamma"].default)
+    return {"gamma": float(gamma), **extra, "norm_obs": False, "norm_reward": True}
+
+
+def _normalized(venv: VecEnv, algo: str, params: Mapping[str, Any], statistics: Path | None = None) -> VecEnv:
+    """``venv`` in ``VecNormalize`` when ``normalize_reward`` is on (with saved ``statistics`` if given)."""
+    if not params.get("normalize_reward", False):
+        return venv
+    kwargs = _normalize_kwargs(algo, params)
+    if statistics is not None:
+        normalizer = VecNormalize.load(str(statistics), venv)
+        normalizer.training = True
+        return normalizer
+    try:
+        return VecNormalize(venv, **kwargs)
+    except TypeError as exc:
+        raise SystemExit(f"mdc-train: normalize_kwargs: {exc}") from exc
+
+
+def _stage_builder(env: str, scenario: str, algo: str, params: Mapping[str, Any], stages: Sequence[curriculum.Stage]):
+    """``(stage, previous env) → VecEnv`` for :class:`training.curriculum.CurriculumCallback`."""
+
+    def build(index: int, previous: VecEnv) -> VecEnv:
+        venv = _normalized(build_env(env, scenario, params, stages[index]), algo, params)
+        if isinstance(venv, VecNormalize) and isinstance(previous, VecNormalize):
+            venv.ret_rms = previous.ret_rms  # the reward scale carries over to the next stage
+        return venv
+
+    return build
+
+
+# -- models -------------------------------------------------------------------------------------
 def make_model(algo: str, venv: VecEnv, params: Mapping[str, Any], seed: int) -> BaseAlgorithm:
-    """A fresh ``algo`` model on ``venv`` seeded with ``seed`` (CPU)."""
-    return ALGOS[algo](params.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", **algo_kwargs(params))
+    """A fresh ``algo`` model on ``venv`` seeded with ``seed`` (CPU).
+
+    With ``init_from`` (a saved model of the same algorithm) its policy weights replace the
+    fresh ones; ``init_log_std`` then sets the action distribution's log std (PPO).
+    """
+    source = _load_source(algo, params["init_from"], venv) if params.get("init_from") else None
+    model = ALGOS[algo](params.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", **algo_kwargs(params))
+    if source is not None:
+        try:
+            model.policy.load_state_dict(source.policy.state_dict())
+        except RuntimeError as exc:
+            first = str(exc).splitlines()[0]
+            raise SystemExit(
+                f"mdc-train: init_from {params['init_from']}: its policy differs from the run's ({first})"
+            ) from exc
+    if params.get("init_log_std") is not None:
+        set_log_std(model, float(params["init_log_std"]))
+    return model
+
+
+def _load_source(algo: str, path: str | Path, venv: VecEnv) -> BaseAlgorithm:
+    """The ``init_from`` model, after checking its spaces against ``venv``'s."""
+    path = Path(path)
+    if not path.is_file():
+        raise SystemExit(f"mdc-train: init_from {path}: no such file")
+    try:
+        source = ALGOS[algo].load(path, device="cpu")
+    except Exception as exc:  # a zip of another algorithm or no model at all
+        raise SystemExit(f"mdc-train: init_from {path}: cannot load it as {algo} ({type(exc).__name__})") from exc
+    theirs = (source.observation_space.shape, source.action_space.shape)
+    ours = (venv.observation_space.shape, venv.action_space.shape)
+    if theirs != ours:
+        raise SystemExit(
+            f"mdc-train: init_from {path}: the model's observation/action shapes {theirs[0]}/{theirs[1]} "
+            f"do not match the env's {ours[0]}/{ours[1]}"
+        )
+    return source
+
+
+def set_log_std(model: BaseAlgorithm, value: float) -> None:
+    """Set every entry of the policy's state-independent log std (PPO's ``policy.log_std``) to ``value``."""
+    log_std = getattr(model.policy, "log_std", None)
+    if not isinstance(log_std, torch.nn.Parameter):
+        raise SystemExit("mdc-train: init_log_std needs a policy with a log_std parameter (PPO)")
+    with torch.no_grad():
+        log_std.fill_(value)
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _rollout_timesteps(model: BaseAlgorithm) -> int | None:
+    """Timesteps ``learn`` adds per collection: ``n_steps`` per slot (PPO), ``train_freq`` steps (SAC)."""
+    if hasattr(model, "n_steps"):
+        return int(model.n_steps) * model.n_envs
+    train_freq = getattr(model, "train_freq", None)
+    if train_freq is not None and getattr(train_freq.unit, "value", "") == "step":
+        return int(train_freq.frequency) * model.n_envs
+    return None
+
+
+def _announce_rounding(model: BaseAlgorithm, total: int) -> None:
+    """Say so when ``total`` is not reached in whole rollouts (training stops at the first rollout past it)."""
+    chunk = _rollout_timesteps(model)
+    remaining = total - model.num_timesteps
+    if chunk is None or remaining <= 0 or remaining % chunk == 0:
+        return
+    actual = model.num_timesteps + math.ceil(remaining / chunk) * chunk
+    print(f"mdc-train: {total} timesteps is not a whole number of rollouts of {chunk}; training stops at {actual}")
 
 
 # -- evaluation ---------------------------------------------------------------------------------
@@ -249,7 +447,7 @@ class _Evaluators:
 
     def __init__(self, env: str, scenario: str, params: Mapping[str, Any]) -> None:
         self.kind = env
-        self.kwargs = env_kwargs_for(scenario, params, evaluation=True)
+        self.kwargs = resolved(env_kwargs_for(scenario, params, evaluation=True))
         self.parallel_kwargs = {k: v for k, v in self.kwargs.items() if k not in _GYM_ONLY_KWARGS}
         self.mdc_kwargs = dict(params.get("mdc_kwargs") or {})
         if env == "shared":
@@ -285,8 +483,8 @@ def new_run_dir(log_folder: Path, algo: str, env: str, scenario: str) -> Path:
     return run_dir
 
 
-def latest_checkpoint(run_dir: Path) -> Path:
-    """The most advanced saved model of a run: the last checkpoint, or ``final_model.zip`` if at least as far."""
+def saved_models(run_dir: Path) -> dict[Path, int]:
+    """Every saved model of a run with its timesteps: checkpoints, and ``final_model.zip`` once summarized."""
     steps = {}
     for path in (run_dir / "checkpoints").glob("model_*_steps.zip"):
         match = re.fullmatch(r"model_(\d+)_steps\.zip", path.name)
@@ -296,9 +494,35 @@ def latest_checkpoint(run_dir: Path) -> Path:
     final = run_dir / "final_model.zip"
     if final.exists() and summary.exists():
         steps[final] = int(json.loads(summary.read_text())["num_timesteps"])
+    return steps
+
+
+def latest_checkpoint(run_dir: Path) -> Path:
+    """The most advanced saved model of a run: the last checkpoint, or ``final_model.zip`` if at least as far."""
+    steps = saved_models(run_dir)
     if not steps:
         raise SystemExit(f"mdc-train: nothing to resume in {run_dir} (no checkpoints or final model)")
     return max(steps, key=lambda p: (steps[p], p.name == "final_model.zip"))
+
+
+def _companion(checkpoint: Path, kind: str, extension: str) -> Path:
+    """The file SB3's ``CheckpointCallback`` saves next to ``model_<t>_steps.zip`` (``model_<kind>_<t>_steps``)."""
+    return checkpoint.with_name(checkpoint.name.replace("model_", f"model_{kind}_")).with_suffix(extension)
+
+
+def _vecnormalize_of(checkpoint: Path) -> Path:
+    """Reward-normalization statistics saved with ``checkpoint``."""
+    if checkpoint.name == "final_model.zip":
+        return checkpoint.with_name(VECNORMALIZE_FILE)
+    return _companion(checkpoint, "vecnormalize", ".pkl")
+
+
+def _has_eval_row(run_dir: Path, timesteps: int) -> bool:
+    path = run_dir / "eval.csv"
+    if not path.exists():
+        return False
+    with open(path, newline="") as f:
+        return any(float(row["timesteps"]) == timesteps for row in csv.DictReader(f))
 
 
 def _logger(run_dir: Path, session: int) -> Logger:
@@ -334,16 +558,21 @@ def train(
     algo, env, scenario, seed = config["algo"], config["env"], config["scenario"], int(config["seed"])
     params = config["hyperparams"]
     total = int(config["timesteps"])
+    stages = parse_stages(env, params)
     with open(run_dir / "command.txt", "a") as f:
         f.write(command + "\n")
     session = len((run_dir / "command.txt").read_text().splitlines())
-    venv = build_env(env, scenario, params)
+    checkpoint = latest_checkpoint(run_dir) if resume else None
+    start = saved_models(run_dir)[checkpoint] if checkpoint is not None else 0
+    stage = curriculum.begin(stages, run_dir / curriculum.CURRICULUM_CSV, start) if stages else None
+    venv = build_env(env, scenario, params, stages[stage] if stages else None)
+    venv = _normalized(venv, algo, params, _saved_statistics(checkpoint, params))
     evaluators = _Evaluators(env, scenario, params)
+    model: BaseAlgorithm | None = None
     try:
-        if resume:
-            checkpoint = latest_checkpoint(run_dir)
+        if checkpoint is not None:
             model = ALGOS[algo].load(checkpoint, env=venv, device="cpu")
-            replay = checkpoint.with_name(checkpoint.name.replace("model_", "model_replay_buffer_")).with_suffix(".pkl")
+            replay = _companion(checkpoint, "replay_buffer", ".pkl")
             if hasattr(model, "load_replay_buffer") and replay.exists():
                 model.load_replay_buffer(replay)
             # New episodes after resuming, still a function of the seed.
@@ -352,19 +581,58 @@ def train(
         else:
             model = make_model(algo, venv, params, seed)
         model.set_logger(_logger(run_dir, session))
-        callbacks = _callbacks(run_dir, params, venv, evaluators, total, progress)
+        # A resumed or warm-started run is evaluated where it starts, so eval.csv shows that point.
+        warm_start = checkpoint is None and bool(params.get("init_from"))
+        resumed_unevaluated = checkpoint is not None and not _has_eval_row(run_dir, model.num_timesteps)
+        callbacks = _callbacks(run_dir, params, venv, evaluators, total, progress, warm_start or resumed_unevaluated)
+        if stages:
+            builder = _stage_builder(env, scenario, algo, params, stages)
+            callbacks.append(
+                curriculum.CurriculumCallback(stages, stage, builder, seed, run_dir / curriculum.CURRICULUM_CSV)
+            )
+        _announce_rounding(model, total)
         remaining = max(total - model.num_timesteps, 0)
         start_steps = model.num_timesteps
         started = time.perf_counter()
         model.learn(remaining, callback=CallbackList(callbacks), reset_num_timesteps=not resume)
         wall = time.perf_counter() - started
         model.save(run_dir / "final_model.zip")
+        normalizer = model.get_vec_normalize_env()
+        if normalizer is not None:
+            normalizer.save(str(run_dir / VECNORMALIZE_FILE))
         final_eval = _final_eval(callbacks, model, int(params.get("eval_episodes", 0)))
         summary = _summary(run_dir, model, start_steps, wall, final_eval)
     finally:
         evaluators.close()
-        venv.close()
+        # After a curriculum switch the model holds the current env; the first one is closed already.
+        current = model.get_env() if model is not None else None
+        (current if current is not None else venv).close()
     return summary
+
+
+def _saved_statistics(checkpoint: Path | None, params: Mapping[str, Any]) -> Path | None:
+    """The reward-normalization statistics to resume with, or None (new run, option off, or not saved)."""
+    if checkpoint is None or not params.get("normalize_reward", False):
+        return None
+    path = _vecnormalize_of(checkpoint)
+    if not path.exists():
+        print(f"mdc-train: {path} not found; reward normalization starts from fresh statistics", file=sys.stderr)
+        return None
+    return path
+
+
+class _EvaluateAtStart(BaseCallback):
+    """One evaluation before the first rollout (after ``evaluation`` has seen the starting timestep)."""
+
+    def __init__(self, evaluation: ComparisonEvalCallback) -> None:
+        super().__init__()
+        self.evaluation = evaluation
+
+    def _on_training_start(self) -> None:
+        self.evaluation.evaluate_now()
+
+    def _on_step(self) -> bool:
+        return True
 
 
 def _callbacks(
@@ -374,24 +642,32 @@ def _callbacks(
     evaluators: _Evaluators,
     total: int,
     progress: bool,
+    evaluate_at_start: bool = False,
 ) -> list[BaseCallback]:
     eval_episodes = int(params.get("eval_episodes", 0))
     seeds = range(int(params.get("eval_seed", 1_000_000)), int(params.get("eval_seed", 1_000_000)) + eval_episodes)
+    evaluation = ComparisonEvalCallback(
+        evaluators.learned,
+        evaluators.mdc() if eval_episodes > 0 else None,
+        seeds,
+        eval_freq=int(params.get("eval_freq", 0)) if eval_episodes > 0 else 0,
+        run_dir=run_dir,
+    )
     callbacks: list[BaseCallback] = [
         CheckpointCallback(
             save_freq=max(int(params.get("save_freq", 100_000)) // venv.num_envs, 1),
             save_path=str(run_dir / "checkpoints"),
             name_prefix="model",
             save_replay_buffer=bool(params.get("save_replay_buffer", False)),
+            save_vecnormalize=bool(params.get("normalize_reward", False)),
         ),
-        ComparisonEvalCallback(
-            evaluators.learned,
-            evaluators.mdc() if eval_episodes > 0 else None,
-            seeds,
-            eval_freq=int(params.get("eval_freq", 0)) if eval_episodes > 0 else 0,
-            run_dir=run_dir,
-        ),
+        evaluation,
     ]
+    if evaluate_at_start and eval_episodes > 0:
+        callbacks.append(_EvaluateAtStart(evaluation))
+    reward_terms = getattr(training_callbacks, "RewardTermsCallback", None)
+    if reward_terms is not None:
+        callbacks.append(reward_terms())
     if progress:
         callbacks.append(TqdmProgressCallback(total))
     return callbacks
@@ -449,7 +725,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--scenario", default="random_reach", choices=mdc_env.SCENARIOS)
     parser.add_argument("--timesteps", type=float, help="total timesteps (module-samples for --env shared)")
-    parser.add_argument("--seed", type=int, default=0)
+    seeds = parser.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=int, help="random seed (default 0)")
+    seeds.add_argument(
+        "--seeds", metavar="LIST", help="one run per seed, e.g. 0-4 or 0,2,5, in <run>/seed_<s>/ (see --jobs)"
+    )
+    parser.add_argument("--jobs", type=int, default=1, help="--seeds: runs trained at once, in subprocesses")
     parser.add_argument("--hyperparams", type=Path, help="YAML file (default training/hyperparams/<algo>[_<env>].yml)")
     parser.add_argument("--params", nargs="+", default=[], metavar="KEY=VALUE", help="override hyperparameters")
     parser.add_argument(
@@ -461,7 +742,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-freq", type=int, help="timesteps between evaluations (0: only at the end)")
     parser.add_argument("--eval-episodes", type=int, help="episodes per evaluation (0: no evaluation)")
     parser.add_argument("--log-folder", type=Path, default=Path("runs"))
-    parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
+    parser.add_argument(
+        "--resume", type=Path, metavar="RUN_DIR", help="continue a run (or a --seeds sweep) from its latest checkpoint"
+    )
+    parser.add_argument(
+        "--init-from", type=Path, metavar="MODEL_ZIP", help="start a new run from a saved model's weights (init_from)"
+    )
+    parser.add_argument(
+        "--init-log-std", type=float, metavar="X", help="set the policy's action log std to X at the start (PPO)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -481,9 +770,12 @@ def _cli_overrides(args: argparse.Namespace) -> dict[str, Any]:
         ("vec", "vec"),
         ("eval_freq", "eval_freq"),
         ("eval_episodes", "eval_episodes"),
+        ("init_log_std", "init_log_std"),
     ):
         if getattr(args, attr) is not None:
             overrides[key] = getattr(args, attr)
+    if args.init_from is not None:
+        overrides["init_from"] = str(args.init_from)
     if args.env_kwargs:
         overrides["env_kwargs"] = parse_assignments(args.env_kwargs)
     return overrides
@@ -497,19 +789,40 @@ def _new_config(args: argparse.Namespace) -> dict[str, Any]:
     if not path.exists():
         raise SystemExit(f"mdc-train: no hyperparameter file {path}")
     params = load_hyperparams(path, args.scenario, _cli_overrides(args))
+    _check_params(args.algo, env, params)
     timesteps = args.timesteps if args.timesteps is not None else params.get("n_timesteps", 1e6)
-    return {
+    config = {
         "algo": args.algo,
         "env": env,
         "env_id": ENV_IDS[env],
         "scenario": args.scenario,
-        "seed": args.seed,
+        "seed": 0 if args.seed is None else args.seed,
         "timesteps": int(float(timesteps)),
         "hyperparams_file": str(path),
         "hyperparams": params,
         "versions": _versions(),
         "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
+    if params.get("init_from"):
+        source = Path(params["init_from"])
+        config["init_from"] = {"path": str(source), "sha256": file_sha256(source)}
+    if params.get("init_log_std") is not None:
+        config["init_log_std"] = float(params["init_log_std"])
+    return config
+
+
+def _check_params(algo: str, env: str, params: Mapping[str, Any]) -> None:
+    """The new options' inputs, checked before a run directory is made (one-line ``SystemExit`` naming the key)."""
+    parse_stages(env, params)
+    if params.get("normalize_reward", False):
+        _normalize_kwargs(algo, params)
+    if params.get("init_from") and not Path(params["init_from"]).is_file():
+        raise SystemExit(f"mdc-train: init_from {params['init_from']}: no such file")
+    log_std = params.get("init_log_std")
+    if log_std is not None and (isinstance(log_std, bool) or not isinstance(log_std, (int, float))):
+        raise SystemExit(f"mdc-train: init_log_std must be a number, got {log_std!r}")
+    if log_std is not None and algo != "ppo":
+        raise SystemExit("mdc-train: init_log_std needs --algo ppo (SAC's log std is an output of its actor)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -519,7 +832,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     # One thread: small MLPs gain nothing from more, and the machine's cores belong to the env workers.
     torch.set_num_threads(1)
     command = shlex.join(["mdc-train", *argv])
+    if args.jobs < 1:
+        raise SystemExit(f"mdc-train: --jobs must be at least 1, got {args.jobs}")
     if args.resume is not None:
+        for flag, value in (
+            ("--seeds", args.seeds),
+            ("--init-from", args.init_from),
+            ("--init-log-std", args.init_log_std),
+        ):
+            if value is not None:
+                raise SystemExit(f"mdc-train: {flag} starts a new run; it cannot be combined with --resume")
+        if sweep.is_sweep(args.resume):
+            return _resume_sweep(args, command)
         run_dir = args.resume
         config_path = run_dir / "config.yml"
         if not config_path.exists():
@@ -529,8 +853,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             config["timesteps"] = int(args.timesteps)
             config_path.write_text(yaml.safe_dump(config, sort_keys=False))
     else:
+        seeds = _parse_seeds(args.seeds) if args.seeds is not None else None
         config = _new_config(args)
         run_dir = new_run_dir(args.log_folder, config["algo"], config["env"], config["scenario"])
+        if seeds is not None:
+            sweep.write_sweep_file(run_dir, seeds, config)
+            return _run_sweep(run_dir, command, args)
         (run_dir / "config.yml").write_text(yaml.safe_dump(config, sort_keys=False))
     print(f"mdc-train: run directory {run_dir}")
     summary = train(run_dir, config, command, resume=args.resume is not None, progress=not args.no_progress)
@@ -541,6 +869,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         if "mdc_success_rate" in final:
             line += f" (MDC {final['mdc_success_rate']:.2f})"
     print(line + f"; model {run_dir / 'final_model.zip'}")
+    return 0
+
+
+def _parse_seeds(text: str) -> list[int]:
+    try:
+        return sweep.parse_seeds(text)
+    except ValueError as exc:
+        raise SystemExit(f"mdc-train: {exc}") from exc
+
+
+def _resume_sweep(args: argparse.Namespace, command: str) -> int:
+    """``--resume <sweep dir>``: the unfinished seeds, with ``--timesteps`` as the new total if given."""
+    if args.timesteps is not None:
+        seeds, config = sweep.read_sweep_file(args.resume)
+        sweep.write_sweep_file(args.resume, seeds, {**config, "timesteps": int(args.timesteps)})
+    return _run_sweep(args.resume, command, args)
+
+
+def _run_sweep(sweep_dir: Path, command: str, args: argparse.Namespace) -> int:
+    print(f"mdc-train: sweep directory {sweep_dir}")
+    summary = sweep.run_sweep(
+        train, sweep_dir, command, jobs=args.jobs, progress=not args.no_progress, start_method=default_start_method()
+    )
+    for line in sweep.summary_lines(summary):
+        print(line)
+    print(f"mdc-train: {sweep_dir / sweep.SWEEP_SUMMARY_FILE}")
     return 0
 
 
