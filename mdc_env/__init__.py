@@ -15,6 +15,7 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 
 from mdc_env.arm import HARDWARE_MODULE, SIMULATION_MODULE, ArmSpec, ModuleSpec, replace_module, uniform_arm
 from mdc_env.env import OBS, OBSERVATION_FIELDS, EnvStateError, ModularArmEnv, parallel_env
+from mdc_env.messages import NEIGHBOUR, NEIGHBOUR_DIM, NEIGHBOUR_FIELDS, split_observation
 from mdc_env.obstacles import Bar, Sphere
 from mdc_env.scenarios import SCENARIOS, Scenario, make_scenario
 
@@ -27,6 +28,9 @@ __all__ = [
     "HARDWARE_MODULE",
     "ModularArmEnv",
     "ModuleSpec",
+    "NEIGHBOUR",
+    "NEIGHBOUR_DIM",
+    "NEIGHBOUR_FIELDS",
     "OBS",
     "OBSERVATION_FIELDS",
     "SCENARIOS",
@@ -37,6 +41,7 @@ __all__ = [
     "make_scenario",
     "parallel_env",
     "replace_module",
+    "split_observation",
     "uniform_arm",
 ]
 

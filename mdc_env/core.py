@@ -36,7 +36,12 @@ __all__ = [
     "OBSERVATION_FIELDS",
     "OBS",
     "OBS_DIM",
+    "observation_bounds",
     "DEFAULT_REWARD_WEIGHTS",
+    "AVOIDANCE_TERMS",
+    "ALL_REWARD_TERMS",
+    "avoidance_enabled",
+    "avoidance_terms",
     "frames",
     "Geometry",
     "geometry",
@@ -79,8 +84,32 @@ def _field_slices() -> dict[str, slice]:
 OBS: dict[str, slice] = _field_slices()
 OBS_DIM = sum(size for _, size, _, _ in OBSERVATION_FIELDS)
 
-#: Reward weights: ``reward = progress·(d_prev − d) + success·is_success − collision·contacts − action·mean(a²)``.
-DEFAULT_REWARD_WEIGHTS: dict[str, float] = {"progress": 10.0, "success": 2.0, "collision": 1.0, "action": 0.01}
+
+def observation_bounds() -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` float32 bounds of the 18-entry observation: angles in [−π, π], flags in [0, 1],
+    distance, hop count and length ≥ 0, everything else unbounded."""
+    low = np.full(OBS_DIM, -np.inf, dtype=np.float32)
+    high = np.full(OBS_DIM, np.inf, dtype=np.float32)
+    low[OBS["joint_angles"]], high[OBS["joint_angles"]] = -np.pi, np.pi
+    for name in ("proximity", "healthy"):
+        low[OBS[name]], high[OBS[name]] = 0.0, 1.0
+    for name in ("obstacle_distance", "hops_to_end_effector", "link_length"):
+        low[OBS[name]] = 0.0
+    return low, high
+
+
+#: Reward weights: ``reward = progress·(d_prev − d) + success·is_success − collision·contacts − action·mean(a²)``,
+#: plus the avoidance terms (:data:`AVOIDANCE_TERMS`, all off by default): ``− contact_event·[contact began]
+#: − contact_time·dt·[in contact] − clearance·dt·mean_i(proximity_i·(1 − obstacle_distance_i/sensor_range_i))``.
+DEFAULT_REWARD_WEIGHTS: dict[str, float] = {
+    "progress": 10.0,
+    "success": 2.0,
+    "collision": 1.0,
+    "action": 0.01,
+    "contact_event": 0.0,
+    "contact_time": 0.0,
+    "clearance": 0.0,
+}
 
 #: Tolerance (rad) under which a joint counts as sitting at its range limit.
 _SATURATION_TOLERANCE = 1e-6
@@ -668,8 +697,49 @@ def reward_terms(
     return dict(zip(REWARD_TERMS, matrix.T, strict=True)), reward, success
 
 
-#: The reward terms in the column order of :func:`reward_matrix`.
+#: The reward terms in the column order of :func:`reward_matrix` (the compiled ``reward`` kernel's).
 REWARD_TERMS = ("progress", "success", "collision", "action")
+#: The avoidance terms, in the column order of :func:`avoidance_terms`: numpy only, computed (and added
+#: to the reward) only when one of their weights is nonzero, so the default reward is the kernel's, bitwise.
+AVOIDANCE_TERMS = ("contact_event", "contact_time", "clearance")
+#: Every reward term, in the order of ``infos["reward_terms"]``.
+ALL_REWARD_TERMS = REWARD_TERMS + AVOIDANCE_TERMS
+
+
+def avoidance_enabled(weights: Mapping[str, float]) -> bool:
+    """Whether any avoidance term has a nonzero weight (else they are all 0 and left out of the reward);
+    a missing weight is 0."""
+    get = weights.get
+    return get("contact_event", 0.0) != 0.0 or get("contact_time", 0.0) != 0.0 or get("clearance", 0.0) != 0.0
+
+
+def avoidance_terms(
+    previous_contacts: np.ndarray,
+    readings: Readings,
+    constants: ArmConstants,
+    weights: Mapping[str, float],
+    control_dt: float,
+) -> np.ndarray:
+    """``(B, 3)`` avoidance reward terms (columns :data:`AVOIDANCE_TERMS`) of a step ending at ``readings``.
+
+    * ``contact_event = −w`` when the arm (any module, any obstacle) is in contact now and was not at
+      the step's start (``previous_contacts``, ``(B, N)``);
+    * ``contact_time = −w · control_dt · [in contact]``: per second of contact, at most ``w`` a second
+      whatever the contact count or control rate;
+    * ``clearance = −w · control_dt · mean_i(proximity_i · (1 − obstacle_distance_i / sensor_range_i))``:
+      0 while nothing is sensed, growing as a sensed obstacle nears a link axis, at most ``w`` a second.
+
+    Their sum is what the env adds to the reward of :func:`reward_matrix`. A missing weight is 0.
+    """
+    touching = readings.contacts.any(axis=1)
+    began = touching & ~np.asarray(previous_contacts).any(axis=1)
+    closeness = readings.proximity * (1.0 - readings.obstacle_distance / constants.sensor_range)
+    out = np.empty((touching.shape[0], 3))
+    w_event, w_time, w_clearance = (float(weights.get(name, 0.0)) for name in AVOIDANCE_TERMS)
+    out[:, 0] = -w_event * began
+    out[:, 1] = -w_time * control_dt * touching
+    out[:, 2] = -w_clearance * control_dt * closeness.mean(axis=1)
+    return out
 
 
 def reward_matrix(

@@ -15,7 +15,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from mdc_env import core, kernels
+from mdc_env import core, kernels, messages
 from mdc_env.arm import ArmSpec, ModuleSpec
 from mdc_env.core import DEFAULT_REWARD_WEIGHTS, OBS, OBS_DIM, OBSERVATION_FIELDS, ArmConstants, BatchObstacles
 from mdc_env.kinematics import forward_kinematics
@@ -32,7 +32,15 @@ from mdc_env.scenarios import (
 from mdc_env.sim import make_backend
 from mdc_env.workspace import Workspace
 
-__all__ = ["ModularArmEnv", "EnvStateError", "OBSERVATION_FIELDS", "OBS", "DEFAULT_REWARD_WEIGHTS", "parallel_env"]
+__all__ = [
+    "ModularArmEnv",
+    "EnvStateError",
+    "OBSERVATION_FIELDS",
+    "OBS",
+    "OBS_DIM",
+    "DEFAULT_REWARD_WEIGHTS",
+    "parallel_env",
+]
 
 
 class EnvStateError(ValueError, RuntimeError):
@@ -43,6 +51,8 @@ class EnvStateError(ValueError, RuntimeError):
 # vectorized env) and are re-exported here.
 
 _OPTION_KEYS = ("joint_angles", "goal", "obstacles", "failures")
+#: The avoidance reward terms while all their weights are 0 (they are then not computed).
+_NO_AVOIDANCE = [0.0] * len(core.AVOIDANCE_TERMS)
 
 
 class ModularArmEnv(ParallelEnv):
@@ -80,9 +90,9 @@ class ModularArmEnv(ParallelEnv):
 
     ## Observation Space
 
-    Per agent a flat ``Box(float32)`` of 18 entries, identical for every agent and
-    morphology (so one network can be shared); see :data:`OBSERVATION_FIELDS` and
-    :data:`OBS`:
+    Per agent a flat ``Box(float32)`` of 18 entries (``18 + 18k`` with neighbour messages,
+    below), identical for every agent and morphology (so one network can be shared); see
+    :data:`OBSERVATION_FIELDS` and :data:`OBS`:
 
     =====  ========================  =======  ====================================================
     index  field                     unit     meaning
@@ -99,17 +109,55 @@ class ModularArmEnv(ParallelEnv):
     17     ``link_length``           m        own link length
     =====  ========================  =======  ====================================================
 
+    **Neighbour messages** (``neighbour_hops=k > 0``, :mod:`mdc_env.messages`): what a chain of
+    module processors could pass along. The 18 entries are followed by ``2k`` blocks of
+    :data:`~mdc_env.messages.NEIGHBOUR_DIM` = 9 entries (``18 + 18k`` in all,
+    :func:`~mdc_env.messages.observation_dim`), for the neighbours at hop offsets ``+1 … +k``
+    (towards the end effector: ``module_{i+1} … module_{i+k}``), then ``−1 … −k`` (towards the
+    base); :func:`~mdc_env.messages.split_observation` separates them. A block
+    (:data:`~mdc_env.messages.NEIGHBOUR_FIELDS`, slices :data:`~mdc_env.messages.NEIGHBOUR`):
+
+    =====  =====================  =====  ==================================================
+    index  field                  unit   meaning
+    =====  =====================  =====  ==================================================
+    0      ``present``            0/1    the neighbour exists; 0 beyond the arm's end (then
+                                         the whole block is 0)
+    1      ``proximity``          0/1    the neighbour's proximity sensor fires
+    2–4    ``arm_point``          m      its link axis point nearest its sensed obstacle
+                                         point, in this module's frame; 0 when idle
+    5–7    ``obstacle_point``     m      its sensed obstacle surface point, in this
+                                         module's frame; 0 when idle
+    8      ``obstacle_distance``  m      its own ``obstacle_distance`` reading
+    =====  =====================  =====  ==================================================
+
+    Points are mapped as eqs. 2–3 composed hop by hop, ``R_iᵀ (R_j p + o_j − o_i)``. The layout
+    depends on ``k`` only (one policy runs on any module count). Messages carry a neighbour's
+    sensor readings whatever its health (a failed module's sensor still reports).
+
     ``state()`` is the global state: all joint angles (2N), velocities (2N), end
     effector (3), goal (3), health (N), proximity flags (N), obstacle distances
-    (N) and link lengths (N), as ``float32``.
+    (N) and link lengths (N), as ``float32``; ``neighbour_hops`` does not change it.
 
     ## Rewards
 
-    One team reward for every agent, with terms in ``infos[agent]["reward_terms"]``:
+    One team reward for every agent, the sum of the terms in ``infos[agent]["reward_terms"]``:
     ``progress = w_progress · (d_prev − d)`` (m of distance closed), ``success =
-    w_success · is_success``, ``collision = −w_collision · contacts``, ``action =
-    −w_action · mean(a²)``. Weights: :data:`DEFAULT_REWARD_WEIGHTS`, overridable by
-    ``reward_weights`` (read at every reset: changing ``env.reward_weights`` or
+    w_success · is_success``, ``collision = −w_collision · contacts`` (per contact
+    count, every step), ``action = −w_action · mean(a²)``, and three avoidance terms, off
+    (weight 0) by default, that can teach a learned policy to avoid obstacles:
+
+    * ``contact_event = −w_contact_event`` at each step at which the arm goes from no contact
+      to contact (any module touching any obstacle);
+    * ``contact_time = −w_contact_time · control_dt · [arm in contact]``: per second of contact,
+      so at most ``w_contact_time`` a second whatever the contact count and control rate;
+    * ``clearance = −w_clearance · control_dt · mean_i(proximity_i · (1 − obstacle_distance_i /
+      sensor_range_i))``: shaping from the proximity readings, 0 while nothing is sensed, at most
+      ``w_clearance`` a second.
+
+    The avoidance terms are computed (and added) only when one of their weights is nonzero, so
+    the default reward is unchanged; ``reward_terms`` always holds all seven
+    (:data:`mdc_env.core.ALL_REWARD_TERMS`). Weights: :data:`DEFAULT_REWARD_WEIGHTS`,
+    overridable by ``reward_weights`` (read at every reset: changing ``env.reward_weights`` or
     ``env.success_tolerance`` takes effect from the next episode).
 
     ## Starting State
@@ -123,9 +171,10 @@ class ModularArmEnv(ParallelEnv):
     ## Episode End
 
     Termination when the end effector is within ``success_tolerance`` of the goal
-    (if ``terminate_on_success``); truncation after ``max_cycles`` steps, which is the
-    scenario's episode length in seconds (``max_time_s``) over ``control_dt`` unless
-    ``max_cycles`` is given.
+    (if ``terminate_on_success``), or, with ``terminate_on_contact``, at the first step
+    in which any module touches an obstacle (a failure: ``is_success`` is then False even
+    at the goal); truncation after ``max_cycles`` steps, which is the scenario's episode
+    length in seconds (``max_time_s``) over ``control_dt`` unless ``max_cycles`` is given.
 
     ## Info
 
@@ -151,6 +200,8 @@ class ModularArmEnv(ParallelEnv):
     ``success_tolerance``        0.01 m           success distance
     ``terminate_on_success``     ``True``         end the episode on success
     ``reward_weights``           see Rewards      dict overriding some weights
+    ``terminate_on_contact``     ``False``        end the episode (failed) at the first contact
+    ``neighbour_hops``           0                ``k``: neighbour blocks per side in the observation
     ``control_dt``               scenario's       one step of the env (s): 0.05 s on the obstacle
                                                   scenarios, 0.1 s elsewhere
     ``physics_dt``               0.01 s           PyBullet time step
@@ -163,6 +214,9 @@ class ModularArmEnv(ParallelEnv):
     ## Version History
 
     * v0: initial release.
+    * v0 (unchanged defaults): ``neighbour_hops`` (neighbour messages in the observation), the
+      ``contact_event``/``contact_time``/``clearance`` reward terms and ``terminate_on_contact``,
+      all off by default (observations, rewards and trajectories then bitwise as before).
     """
 
     metadata = {
@@ -187,6 +241,8 @@ class ModularArmEnv(ParallelEnv):
         success_tolerance: float | None = None,
         terminate_on_success: bool = True,
         reward_weights: Mapping[str, float] | None = None,
+        terminate_on_contact: bool = False,
+        neighbour_hops: int = 0,
         control_dt: float | None = None,
         physics_dt: float = 0.01,
         solver_iterations: int = 50,
@@ -222,8 +278,13 @@ class ModularArmEnv(ParallelEnv):
             raise TypeError(f"solver_iterations must be an integer, got {solver_iterations!r}")
         if solver_iterations < 1:
             raise ValueError(f"solver_iterations must be at least 1, got {solver_iterations!r}")
-        if not isinstance(terminate_on_success, (bool, np.bool_)):
-            raise TypeError(f"terminate_on_success must be a bool, got {terminate_on_success!r}")
+        for name, flag in (
+            ("terminate_on_success", terminate_on_success),
+            ("terminate_on_contact", terminate_on_contact),
+        ):
+            if not isinstance(flag, (bool, np.bool_)):
+                raise TypeError(f"{name} must be a bool, got {flag!r}")
+        self.neighbour_hops = messages.check_neighbour_hops(neighbour_hops)
         if (
             not isinstance(render_size, (tuple, list))
             or len(render_size) != 2
@@ -233,6 +294,7 @@ class ModularArmEnv(ParallelEnv):
         self.render_mode = render_mode
         self.render_size = (int(render_size[0]), int(render_size[1]))
         self.terminate_on_success = bool(terminate_on_success)
+        self.terminate_on_contact = bool(terminate_on_contact)
         self.reward_weights = self._check_weights(reward_weights)
         self.max_cycles = self.scenario.episode_cycles(float(control_dt))
         self.success_tolerance = self.scenario.success_tolerance
@@ -257,15 +319,7 @@ class ModularArmEnv(ParallelEnv):
         self.agents: list[str] = []
         self._agent_index = {a: i for i, a in enumerate(self.possible_agents)}
         self._agent_set = frozenset(self.possible_agents)
-        self._observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
-        low = self._observation_space.low.copy()
-        high = self._observation_space.high.copy()
-        low[OBS["joint_angles"]], high[OBS["joint_angles"]] = -math.pi, math.pi
-        for name in ("proximity", "healthy"):
-            low[OBS[name]], high[OBS[name]] = 0.0, 1.0
-        for name in ("obstacle_distance", "hops_to_end_effector", "link_length"):
-            low[OBS[name]] = 0.0
-        self._observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._observation_space = messages.observation_space(self.neighbour_hops)
         self._action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         n = arm.num_modules
         self.state_space = spaces.Box(-np.inf, np.inf, (8 * n + 6,), np.float32)
@@ -444,13 +498,26 @@ class ModularArmEnv(ParallelEnv):
         self._update_health(self.time)
 
         batch_terms, batch_reward, batch_success = workspace.reward(previous, readings, command)
-        terms = dict(zip(core.REWARD_TERMS, batch_terms[0].tolist(), strict=True))
-        reward = batch_reward.item()  # (one arm: .item() gives the Python scalar directly)
+        values = batch_terms[0].tolist()
+        if workspace.avoidance:
+            avoidance = workspace.avoidance_terms(previous, readings)
+            values += avoidance[0].tolist()
+            reward = (batch_reward + avoidance.sum(axis=1)).item()
+        else:
+            values += _NO_AVOIDANCE
+            reward = batch_reward.item()  # (one arm: .item() gives the Python scalar directly)
+        terms = dict(zip(core.ALL_REWARD_TERMS, values, strict=True))
         success = batch_success.item()
         terminated = success and self.terminate_on_success
+        contact_end = self.terminate_on_contact and any(readings.contacts[0].tolist())
+        if contact_end:
+            terminated = True
         truncated = self._cycle >= self.max_cycles and not terminated
         observations = self._observations()
         infos = self._infos(terms)
+        if contact_end:  # a contact ends the episode as a failure, even at the goal
+            for info in infos.values():
+                info["is_success"] = False
         agents = self.agents
         rewards = dict.fromkeys(agents, reward)
         terminations = dict.fromkeys(agents, terminated)
@@ -507,7 +574,12 @@ class ModularArmEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         assert self._readings is not None
-        return self._workspace.observation_dict(self._readings, self._healthy[None], self.possible_agents)
+        if not self.neighbour_hops:
+            return self._workspace.observation_dict(self._readings, self._healthy[None], self.possible_agents)
+        matrix = messages.neighbour_observations(
+            self._readings, self._goal, self._healthy[None], self._constants, self.neighbour_hops
+        )[0]
+        return {agent: row.copy() for agent, row in zip(self.possible_agents, matrix, strict=True)}
 
     def _infos(self, terms: dict[str, float]) -> dict[str, dict[str, Any]]:
         r = self._readings

@@ -1,7 +1,11 @@
 """Gymnasium views over :class:`mdc_env.env.ModularArmEnv`: one agent drives all 2N joints.
 
 Both views delegate physics, observations and the team reward to the parallel env;
-they only reshape actions and observations.
+they only reshape actions and observations. Every keyword argument reaches
+:class:`~mdc_env.env.ModularArmEnv`: ``terminate_on_contact`` and the avoidance reward weights
+act as there (``info["reward_terms"]`` holds all seven terms; ``ModularArmGoal-v0``'s own
+reward ignores them), while ``neighbour_hops`` changes only the per-module observations, not the
+``state()`` these views observe.
 """
 
 from __future__ import annotations

@@ -11,7 +11,8 @@ from its own generator spawned from the reset seed, so a seeded run repeats exac
 as an SB3 ``VecEnv`` in which **every module of every arm is one slot** (``B · N``
 slots), so one policy is shared by all modules, as in the PettingZoo → SB3 bridge:
 
-* observation per slot: the module's 18-entry local observation (:data:`mdc_env.core.OBS`);
+* observation per slot: the module's 18-entry local observation (:data:`mdc_env.core.OBS`),
+  followed by ``2k`` neighbour blocks with ``neighbour_hops=k`` (:mod:`mdc_env.messages`);
 * action per slot: ``Box(-1, 1, (2,))``, the module's ``(θx, θy)`` rate fraction;
 * reward per slot: the arm's team reward; ``done`` for all of an arm's slots together;
 * at episode end, each slot's info holds ``terminal_observation`` (its last
@@ -20,7 +21,10 @@ slots), so one policy is shared by all modules, as in the PettingZoo → SB3 bri
   ``module_0``) also holds ``is_success`` and ``episode = {"r": return, "l": length,
   "t": seconds since the VecEnv was made}`` (as SB3's ``Monitor`` writes it), so SB3's
   ``ep_info_buffer`` counts every arm-episode once, the convention of
-  :class:`training.bridge.ModuleVecEnv`. Slot ``k`` is module ``k % N`` of arm ``k // N``.
+  :class:`training.bridge.ModuleVecEnv`. ``episode`` also holds ``r_<term>``, the episode's sum
+  of each reward term (:data:`mdc_env.core.ALL_REWARD_TERMS`), ``contact_events`` (steps at which
+  the arm went from no contact to contact) and ``contact_time`` (s in contact); SB3 reads only
+  ``r``, ``l`` and ``t``. Slot ``k`` is module ``k % N`` of arm ``k // N``.
 
 :func:`make_vec_env` is the factory ``training/`` calls (``--vec batched``).
 
@@ -42,27 +46,15 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from mdc_env import core
+from mdc_env import core, messages
 from mdc_env.actuators import limit_velocity
-from mdc_env.core import OBS, OBS_DIM, BatchObstacles
+from mdc_env.core import BatchObstacles
 from mdc_env.obstacles import Obstacle
 from mdc_env.scenarios import Episode, Scenario, make_scenario
 from mdc_env.sim.kinematic import KinematicBatch
 
 # ModuleVecEnv is reachable as an attribute (built lazily), not through ``import *``.
 __all__ = ["BatchedArmEnv", "make_vec_env", "module_vec_env_class"]
-
-
-def _observation_space() -> spaces.Box:
-    """The per-module observation space, with the same bounds as :class:`ModularArmEnv`'s."""
-    low = np.full(OBS_DIM, -np.inf, dtype=np.float32)
-    high = np.full(OBS_DIM, np.inf, dtype=np.float32)
-    low[OBS["joint_angles"]], high[OBS["joint_angles"]] = -np.pi, np.pi
-    for name in ("proximity", "healthy"):
-        low[OBS[name]], high[OBS[name]] = 0.0, 1.0
-    for name in ("obstacle_distance", "hops_to_end_effector", "link_length"):
-        low[OBS[name]] = 0.0
-    return spaces.Box(low, high, dtype=np.float32)
 
 
 class BatchedArmEnv:
@@ -73,14 +65,17 @@ class BatchedArmEnv:
         scenario: a name from :data:`mdc_env.SCENARIOS` or a :class:`Scenario`.
         seed: seed of the first :meth:`reset` (``None``: fresh entropy).
         control_dt: one step (s); default the scenario's (0.05 s on the obstacle scenarios, else 0.1 s).
-        reward_weights: as :class:`ModularArmEnv`.
+        reward_weights: as :class:`ModularArmEnv` (avoidance terms included).
         terminate_on_success: end an arm's episode when it reaches the goal.
+        terminate_on_contact: end an arm's episode, as a failure, at its first step with a contact.
+        neighbour_hops: ``k``, neighbour blocks in every observation (:mod:`mdc_env.messages`).
         backend: must be ``"kinematic"`` (accepted so ModularArmEnv keyword dicts can be reused).
         **overrides: scenario overrides (``num_modules``, ``goal``, ``obstacles``, …), as
             :func:`mdc_env.scenarios.make_scenario`.
 
-    Arrays are ``(B, N, 2)`` actions in ``[-1, 1]`` and ``(B, N, 18)`` float32
-    observations; rewards, flags and per-arm infos are ``(B,)``.
+    Arrays are ``(B, N, 2)`` actions in ``[-1, 1]`` and ``(B, N, D)`` float32
+    observations, ``D = 18 + 18k`` (:func:`mdc_env.messages.observation_dim`); rewards, flags and
+    per-arm infos are ``(B,)``.
     """
 
     def __init__(
@@ -92,6 +87,8 @@ class BatchedArmEnv:
         control_dt: float | None = None,
         reward_weights: Mapping[str, float] | None = None,
         terminate_on_success: bool = True,
+        terminate_on_contact: bool = False,
+        neighbour_hops: int = 0,
         backend: str = "kinematic",
         **overrides: Any,
     ) -> None:
@@ -112,10 +109,14 @@ class BatchedArmEnv:
         self.max_cycles = self.scenario.episode_cycles(self.control_dt)
         self.success_tolerance = self.scenario.success_tolerance
         self.terminate_on_success = bool(terminate_on_success)
+        if not isinstance(terminate_on_contact, (bool, np.bool_)):
+            raise TypeError(f"terminate_on_contact must be a bool, got {terminate_on_contact!r}")
+        self.terminate_on_contact = bool(terminate_on_contact)
+        self.neighbour_hops = messages.check_neighbour_hops(neighbour_hops)
         from mdc_env.env import ModularArmEnv  # the one place reward weights are validated
 
         self.reward_weights = ModularArmEnv._check_weights(reward_weights)
-        self.observation_space = _observation_space()
+        self.observation_space = messages.observation_space(self.neighbour_hops)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.physics = KinematicBatch(self.arm, self.num_arms, self.control_dt)
         self.constants = self.physics.constants
@@ -145,7 +146,7 @@ class BatchedArmEnv:
             children = np.random.SeedSequence(seed).spawn(self.num_arms)
             self._rngs = [np.random.default_rng(child) for child in children]
         self._start(np.arange(self.num_arms))
-        return self._observations(), self._infos(dict.fromkeys(self.reward_weights, np.zeros(self.num_arms)))
+        return self._observations(), self._infos(dict.fromkeys(core.ALL_REWARD_TERMS, np.zeros(self.num_arms)))
 
     def _start(self, rows: np.ndarray) -> None:
         """Sample and start new episodes on ``rows``."""
@@ -188,9 +189,9 @@ class BatchedArmEnv:
             actions: ``(B, N, 2)`` rate fractions in ``[-1, 1]`` (finite; clipped).
 
         Returns:
-            ``observations (B, N, 18)``, ``rewards (B,)``, ``terminated (B,)``,
+            ``observations (B, N, D)``, ``rewards (B,)``, ``terminated (B,)``,
             ``truncated (B,)``, ``infos``: per-arm arrays (see :meth:`_infos`), plus, when
-            any arm finished, ``final_observation (B, N, 18)`` (its last observation,
+            any arm finished, ``final_observation (B, N, D)`` (its last observation,
             rows of arms still running are the current ones), ``final_info`` for those
             rows and ``done (B,)``. Finished arms already hold their next episode.
         """
@@ -217,16 +218,28 @@ class BatchedArmEnv:
         )
         self.physics.step(velocities, ~self.healthy)
         self.cycle += 1
-        previous_distance = readings.distance
+        previous_distance, previous_contacts = readings.distance, readings.contacts
         self.readings = readings = self._read()
         self.healthy = core.healthy_at(self.fail_times, self.time)
+        weights = self.reward_weights
         terms, reward, success = core.reward_terms(
-            previous_distance, readings, command, self.reward_weights, self.success_tolerance
+            previous_distance, readings, command, weights, self.success_tolerance
         )
+        if core.avoidance_enabled(weights):
+            avoidance = core.avoidance_terms(previous_contacts, readings, c, weights, self.control_dt)
+            terms.update(zip(core.AVOIDANCE_TERMS, avoidance.T, strict=True))
+            reward = reward + avoidance.sum(axis=1)
         terminated = success & self.terminate_on_success
+        contact_end = readings.contacts.any(axis=1) if self.terminate_on_contact else None
+        if contact_end is not None:
+            terminated = terminated | contact_end
         truncated = (self.cycle >= self.max_cycles) & ~terminated
         observations = self._observations()
         infos = self._infos(terms)
+        for name in core.AVOIDANCE_TERMS:  # zeros while off (not computed), new arrays as every info
+            infos.setdefault(f"reward_{name}", np.zeros(self.num_arms))
+        if contact_end is not None:  # a contact ends the episode as a failure, even at the goal
+            infos["is_success"] &= ~contact_end
         done = terminated | truncated
         if done.any():
             rows = np.flatnonzero(done)
@@ -235,7 +248,7 @@ class BatchedArmEnv:
             infos["done"] = done
             self._start(rows)
             observations = self._observations()
-            fresh = self._infos(dict.fromkeys(self.reward_weights, np.zeros(self.num_arms)))
+            fresh = self._infos(dict.fromkeys(core.ALL_REWARD_TERMS, np.zeros(self.num_arms)))
             for key in fresh:
                 infos[key][rows] = fresh[key][rows]
         return observations, reward, terminated, truncated, infos
@@ -264,7 +277,11 @@ class BatchedArmEnv:
 
     def _observations(self) -> np.ndarray:
         assert self.readings is not None
-        return core.observation_matrix(self.readings, self.goal, self.healthy, self.constants)
+        if not self.neighbour_hops:
+            return core.observation_matrix(self.readings, self.goal, self.healthy, self.constants)
+        return messages.neighbour_observations(
+            self.readings, self.goal, self.healthy, self.constants, self.neighbour_hops
+        )
 
     def _infos(self, terms: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Per-arm arrays with the meaning of :class:`ModularArmEnv`'s infos (``reward_terms`` flattened)."""
@@ -322,19 +339,45 @@ def module_vec_env_class() -> type:
             self._actions: np.ndarray | None = None
             self._returns = np.zeros(num_arms)
             self._lengths = np.zeros(num_arms, dtype=np.int64)
+            self._term_keys = [f"reward_{name}" for name in core.ALL_REWARD_TERMS]
+            self._term_sums = np.zeros((len(core.ALL_REWARD_TERMS), num_arms))  # episode sum of each term
+            self._contact_events = np.zeros(num_arms, dtype=np.int64)
+            self._contact_steps = np.zeros(num_arms, dtype=np.int64)
+            self._in_contact = np.zeros(num_arms, dtype=bool)  # at the last step (or reset) of each arm
             self._t0 = time.time()
 
         def _flat(self, observations: np.ndarray) -> np.ndarray:
-            return observations.reshape(-1, OBS_DIM)
+            return observations.reshape(-1, observations.shape[-1])
 
         def reset(self) -> np.ndarray:
             seed = self._seeds[0]
-            observations, _ = self.batch.reset(seed=seed)
+            observations, infos = self.batch.reset(seed=seed)
             self._reset_seeds()
             self._returns[:] = 0.0
             self._lengths[:] = 0
+            self._term_sums[:] = 0.0
+            self._contact_events[:] = 0
+            self._contact_steps[:] = 0
+            self._in_contact = infos["collisions"] > 0
             self.reset_infos = [{} for _ in range(self.num_envs)]
             return self._flat(observations)
+
+        def _add_to_episode_sums(self, step_infos: Mapping[str, np.ndarray]) -> None:
+            """Add a step's reward terms and contacts (its infos before any autoreset) to the episode sums."""
+            np.add(self._term_sums, [step_infos[key] for key in self._term_keys], out=self._term_sums)
+            touching = step_infos["collisions"] > 0
+            np.add(self._contact_events, touching > self._in_contact, out=self._contact_events)  # contact began
+            np.add(self._contact_steps, touching, out=self._contact_steps)
+            self._in_contact = touching
+
+        def _episode_statistics(self, arm: int, elapsed: float) -> dict[str, Any]:
+            """SB3's ``{r, l, t}`` of an arm's finished episode, with each reward term's sum and its contacts."""
+            episode: dict[str, Any] = {"r": float(self._returns[arm]), "l": int(self._lengths[arm]), "t": elapsed}
+            for name, sums in zip(core.ALL_REWARD_TERMS, self._term_sums, strict=True):
+                episode[f"r_{name}"] = float(sums[arm])
+            episode["contact_events"] = int(self._contact_events[arm])
+            episode["contact_time"] = float(self._contact_steps[arm] * self.batch.control_dt)
+            return episode
 
         def step_async(self, actions: np.ndarray) -> None:
             self._actions = np.asarray(actions, dtype=float).reshape(self.batch.num_arms, self.num_modules, 2)
@@ -348,9 +391,11 @@ def module_vec_env_class() -> type:
             self._lengths += 1
             n = self.num_modules
             done = terminated | truncated
+            self._add_to_episode_sums(infos.get("final_info", infos))  # the step's own infos, not the next episode's
             slot_infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
             if done.any():
                 final = infos["final_observation"]
+                succeeded = terminated & infos["final_info"]["is_success"]  # a contact may end it too
                 elapsed = round(time.time() - self._t0, 6)
                 for arm in np.flatnonzero(done):
                     for module in range(n):
@@ -359,14 +404,14 @@ def module_vec_env_class() -> type:
                             "TimeLimit.truncated": bool(truncated[arm]),
                         }
                     # The reporting slot (module 0) carries the arm-episode statistics, once.
-                    slot_infos[arm * n]["is_success"] = bool(terminated[arm])
-                    slot_infos[arm * n]["episode"] = {
-                        "r": float(self._returns[arm]),
-                        "l": int(self._lengths[arm]),
-                        "t": elapsed,
-                    }
+                    slot_infos[arm * n]["is_success"] = bool(succeeded[arm])
+                    slot_infos[arm * n]["episode"] = self._episode_statistics(arm, elapsed)
                 self._returns[done] = 0.0
                 self._lengths[done] = 0
+                self._term_sums[:, done] = 0.0
+                self._contact_events[done] = 0
+                self._contact_steps[done] = 0
+                self._in_contact[done] = infos["collisions"][done] > 0  # the fresh episodes' start
             return (
                 self._flat(observations),
                 np.repeat(reward.astype(np.float32), n),
@@ -409,7 +454,8 @@ def make_vec_env(num_arms: int, scenario: str | Scenario = "random_reach", **kwa
     """A :class:`ModuleVecEnv` of ``num_arms`` kinematic arms (needs stable-baselines3).
 
     ``kwargs`` are :class:`BatchedArmEnv`'s (``seed``, ``control_dt``, ``reward_weights``,
-    ``terminate_on_success``, ``backend="kinematic"``) and scenario overrides (``max_cycles``, …).
+    ``terminate_on_success``, ``terminate_on_contact``, ``neighbour_hops``, ``backend="kinematic"``)
+    and scenario overrides (``max_cycles``, …).
     """
     return module_vec_env_class()(num_arms, scenario, **kwargs)
 

@@ -59,6 +59,8 @@ class Workspace:
             for r in self._readings
         ]
         self._reward_constants = core._reward_constants(self.reward_weights, self.success_tolerance)
+        #: Whether the avoidance reward terms are on (any of their weights nonzero); read once per episode.
+        self.avoidance = core.avoidance_enabled(self.reward_weights)
         self._reward_outputs = (np.empty((b, 4)), np.empty(b), np.empty(b, dtype=bool))
         self._limits = (c.joint_limit, c.max_velocity, c.max_acceleration, self.control_dt)
 
@@ -155,3 +157,10 @@ class Workspace:
                 pass
         command = command.reshape(readings.angles.shape)  # (B, N, 2), as reward_matrix takes it
         return core.reward_matrix(previous.distance, readings, command, self.reward_weights, self.success_tolerance)
+
+    def avoidance_terms(self, previous: Readings, readings: Readings) -> np.ndarray:
+        """:func:`core.avoidance_terms` from ``previous`` to ``readings``: ``(B, 3)``, a new array.
+
+        Called only when :attr:`avoidance` is on: its terms are added to :meth:`reward`'s reward then.
+        """
+        return core.avoidance_terms(previous.contacts, readings, self.constants, self.reward_weights, self.control_dt)

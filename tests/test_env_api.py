@@ -221,7 +221,7 @@ def test_reward_terms_sum_to_the_reward(make_env):
     env.reset(seed=2)
     _, rewards, _, _, infos = env.step({a: np.array([0.5, -0.5]) for a in env.agents})
     terms = infos["module_0"]["reward_terms"]
-    assert set(terms) == {"progress", "success", "collision", "action"}
+    assert set(terms) == {"progress", "success", "collision", "action", "contact_event", "contact_time", "clearance"}
     assert rewards["module_0"] == pytest.approx(sum(terms.values()))
     assert terms["action"] == pytest.approx(-0.5 * 0.25)
     assert len(set(rewards.values())) == 1  # one team reward

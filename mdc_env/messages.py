@@ -1,0 +1,179 @@
+"""Neighbour messages: what a chain of module processors can pass along, appended to every observation.
+
+With ``neighbour_hops = k > 0`` (an argument of :class:`mdc_env.env.ModularArmEnv` and of
+:class:`mdc_env.vector.BatchedArmEnv`) every module's observation is its 18 entries
+(:data:`mdc_env.core.OBSERVATION_FIELDS`) followed by ``2k`` neighbour blocks of
+:data:`NEIGHBOUR_DIM` entries, for the neighbours at the hop offsets of
+:func:`neighbour_offsets`: ``+1 … +k`` (towards the end effector: modules ``i+1 … i+k``),
+then ``−1 … −k`` (towards the base). A block (:data:`NEIGHBOUR_FIELDS`, slices in
+:data:`NEIGHBOUR`):
+
+=====  =====================  =====  ===========================================================
+index  field                  unit   meaning
+=====  =====================  =====  ===========================================================
+0      ``present``            0/1    the neighbour exists (1), or lies beyond the arm's end (0:
+                                     the whole block is 0)
+1      ``proximity``          0/1    the neighbour's proximity sensor fires
+2–4    ``arm_point``          m      the neighbour link's axis point nearest its sensed obstacle
+                                     point, in this module's frame; 0 when idle
+5–7    ``obstacle_point``     m      the neighbour's sensed obstacle surface point, in this
+                                     module's frame; 0 when idle
+8      ``obstacle_distance``  m      the neighbour's own ``obstacle_distance`` reading (axis to
+                                     surface, clipped to its sensor range)
+=====  =====================  =====  ===========================================================
+
+The layout depends on ``k`` only, never on the module count, so one policy runs on any arm.
+Neighbour ``j``'s arm point in its own frame is ``(0, 0, clip(p_z, 0, l_j))`` for its sensed
+point ``p`` (:func:`baselines.module_frames.closest_axis_point`); both points reach module
+``i``'s frame as ``R_iᵀ (R_j p + o_j − o_i)``, which is eqs. 2–3 composed hop by hop
+(``^{i−1}p = Trans(0, 0, l_{i−1}) · Ry(θy_i) · Rx(θx_i) · ^ip`` towards the base, its inverse
+towards the end effector). Messages carry the neighbours' sensor readings whatever their
+health: a failed module's joints are locked, its sensor still reports.
+"""
+
+from __future__ import annotations
+
+import numbers
+from functools import lru_cache
+
+import numpy as np
+from gymnasium import spaces
+
+from mdc_env.core import OBS_DIM, ArmConstants, Readings, observation_bounds, observation_matrix
+
+__all__ = [
+    "NEIGHBOUR_FIELDS",
+    "NEIGHBOUR_DIM",
+    "NEIGHBOUR",
+    "check_neighbour_hops",
+    "neighbour_offsets",
+    "observation_dim",
+    "observation_space",
+    "neighbour_block",
+    "neighbour_observations",
+    "split_observation",
+]
+
+#: Layout of one neighbour block: (name, size, unit, meaning), as :data:`mdc_env.core.OBSERVATION_FIELDS`.
+NEIGHBOUR_FIELDS: tuple[tuple[str, int, str, str], ...] = (
+    ("present", 1, "0/1", "1 if the neighbour exists, 0 beyond the arm's end (then the whole block is 0)"),
+    ("proximity", 1, "0/1", "1 while the neighbour's proximity sensor fires"),
+    ("arm_point", 3, "m", "neighbour's link axis point nearest its sensed obstacle point, this module's frame; 0 idle"),
+    ("obstacle_point", 3, "m", "neighbour's sensed obstacle surface point in this module's frame; 0 when idle"),
+    ("obstacle_distance", 1, "m", "neighbour's obstacle_distance reading (axis to surface, clipped to its range)"),
+)
+
+
+def _field_slices() -> dict[str, slice]:
+    out, start = {}, 0
+    for name, size, _, _ in NEIGHBOUR_FIELDS:
+        out[name] = slice(start, start + size)
+        start += size
+    return out
+
+
+#: Slices of a neighbour block by field name, e.g. ``block[NEIGHBOUR["arm_point"]]``.
+NEIGHBOUR: dict[str, slice] = _field_slices()
+NEIGHBOUR_DIM = sum(size for _, size, _, _ in NEIGHBOUR_FIELDS)
+#: ``arm_point`` and ``obstacle_point`` together (adjacent: one assignment fills both).
+_POINTS = slice(NEIGHBOUR["arm_point"].start, NEIGHBOUR["obstacle_point"].stop)
+
+
+def check_neighbour_hops(value: object) -> int:
+    """``value`` as a hop count: a non-negative integer (not a bool), else a one-line error."""
+    if type(value) is int and value >= 0:  # the common case, without the slower abstract-class check
+        return value
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"neighbour_hops must be a non-negative integer, got {value!r}")
+    if value < 0:
+        raise ValueError(f"neighbour_hops must be a non-negative integer, got {value!r}")
+    return int(value)
+
+
+def neighbour_offsets(hops: int) -> tuple[int, ...]:
+    """Hop offsets of the ``2k`` blocks, in order: ``(+1, …, +k, −1, …, −k)``."""
+    k = check_neighbour_hops(hops)
+    return tuple(range(1, k + 1)) + tuple(range(-1, -k - 1, -1))
+
+
+def observation_dim(hops: int) -> int:
+    """Entries of a module's observation with ``hops`` neighbour hops: ``18 + 2·9·k``."""
+    return OBS_DIM + 2 * NEIGHBOUR_DIM * check_neighbour_hops(hops)
+
+
+def observation_space(hops: int) -> spaces.Box:
+    """The per-module observation space for ``hops`` neighbour hops (``hops = 0``: the 18-entry one).
+
+    Neighbour blocks: ``present`` and ``proximity`` in [0, 1], ``obstacle_distance`` ≥ 0, points unbounded.
+    """
+    k = check_neighbour_hops(hops)
+    low, high = observation_bounds()
+    block_low = np.full(NEIGHBOUR_DIM, -np.inf, dtype=np.float32)
+    block_high = np.full(NEIGHBOUR_DIM, np.inf, dtype=np.float32)
+    for name in ("present", "proximity"):
+        block_low[NEIGHBOUR[name]], block_high[NEIGHBOUR[name]] = 0.0, 1.0
+    block_low[NEIGHBOUR["obstacle_distance"]] = 0.0
+    low = np.concatenate([low, np.tile(block_low, 2 * k)])
+    high = np.concatenate([high, np.tile(block_high, 2 * k)])
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+@lru_cache(maxsize=64)
+def _pair_index(num_modules: int, hops: int) -> np.ndarray:
+    """``(N·2k,)`` flat indices into a ``(N, N + 1)`` receiver × sender table, module-major, block order;
+    a sender beyond the arm's end points at the table's last column (all zeros)."""
+    n = num_modules
+    offsets = np.array(neighbour_offsets(hops), dtype=np.int64)
+    receivers = np.repeat(np.arange(n), offsets.size)
+    senders = receivers + np.tile(offsets, n)
+    senders = np.where((senders >= 0) & (senders < n), senders, n)
+    index = receivers * (n + 1) + senders
+    index.flags.writeable = False
+    return index
+
+
+def neighbour_block(readings: Readings, constants: ArmConstants, hops: int) -> np.ndarray:
+    """``(B, N, 2·9·k)`` float32 neighbour blocks of every module of ``B`` arms (layout in the module docstring).
+
+    Numpy, vectorised and with few calls (their per-call cost dominates on arrays this small): every
+    module's two points are mapped to the world, then into every module's frame in one batched
+    product (an ``N × N`` table, tiny for any real arm), and each block is gathered from that table.
+    """
+    k = check_neighbour_hops(hops)
+    b, n = readings.proximity.shape
+    if k == 0:
+        return np.zeros((b, n, 0), dtype=np.float32)
+    rotations, origins = readings.rotations, readings.origins
+    # Each sender's axis point and sensed point in its own frame, as the columns of (B, N, 3, 2).
+    own = np.zeros((b, n, 3, 2))
+    own[..., 1] = readings.obstacle_point
+    own[..., 2, 0] = np.minimum(np.maximum(readings.obstacle_point[..., 2], 0.0), constants.lengths)
+    world = rotations @ own + origins[..., None]  # R_j p + o_j
+    # Row vectors times R_i: R_iᵀ (w_j − o_i) for every receiver i (axis 1) and point of every sender j.
+    points = world.transpose(0, 1, 3, 2).reshape(b, 1, 2 * n, 3)
+    local = (points - origins[:, :, None, :]) @ rotations  # (B, N, 2N, 3)
+    firing = readings.proximity
+    table = np.zeros((b, n, n + 1, NEIGHBOUR_DIM), dtype=np.float32)  # receiver × sender, and a missing sender
+    table[:, :, :n, NEIGHBOUR["present"]] = 1.0
+    table[:, :, :n, NEIGHBOUR["proximity"]] = firing[:, None, :, None]
+    table[:, :, :n, _POINTS] = np.where(firing[:, None, :, None], local.reshape(b, n, n, 6), 0.0)
+    table[:, :, :n, NEIGHBOUR["obstacle_distance"]] = readings.obstacle_distance[:, None, :, None]
+    blocks = table.reshape(b, n * (n + 1), NEIGHBOUR_DIM)[:, _pair_index(n, k)]  # a new array
+    return blocks.reshape(b, n, 2 * NEIGHBOUR_DIM * k)
+
+
+def neighbour_observations(
+    readings: Readings, goal: np.ndarray, healthy: np.ndarray, constants: ArmConstants, hops: int
+) -> np.ndarray:
+    """``(B, N, 18 + 18k)`` float32: :func:`mdc_env.core.observation_matrix` followed by the neighbour blocks."""
+    base = observation_matrix(readings, goal, healthy, constants)
+    return np.concatenate([base, neighbour_block(readings, constants, hops)], axis=-1)
+
+
+def split_observation(obs: np.ndarray, hops: int) -> tuple[np.ndarray, np.ndarray]:
+    """Observations ``(…, 18 + 18k)`` as ``(base (…, 18), blocks (…, 2k, 9))`` (views, no copy)."""
+    k = check_neighbour_hops(hops)
+    obs = np.asarray(obs)
+    if obs.shape[-1:] != (observation_dim(k),):
+        raise ValueError(f"observations for neighbour_hops={k} end in {observation_dim(k)} entries, got {obs.shape}")
+    return obs[..., :OBS_DIM], obs[..., OBS_DIM:].reshape(*obs.shape[:-1], 2 * k, NEIGHBOUR_DIM)
