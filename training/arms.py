@@ -16,6 +16,8 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from training.evaluation import EpisodeTally
+
 __all__ = ["ArmGroup", "EnvFactory", "ObservationFn", "serve", "worker"]
 
 #: ``(N, D) → (N, D')`` applied to every arm's observation matrix (e.g. :func:`training.features.with_error_features`).
@@ -55,6 +57,7 @@ class ArmGroup:
         self.num_slots = int(self.offsets[-1])
         self._returns = np.zeros(len(self.envs))
         self._lengths = np.zeros(len(self.envs), dtype=int)
+        self._tallies = [EpisodeTally() for _ in self.envs]
         self._t_start = time.perf_counter()
         self._obs: list[np.ndarray] = [np.empty(0)] * len(self.envs)
 
@@ -83,6 +86,7 @@ class ArmGroup:
         self._obs[k] = self._matrix(k, observations)
         self._returns[k] = 0.0
         self._lengths[k] = 0
+        self._tallies[k] = EpisodeTally()
         return [infos[a] for a in self.agents[k]]
 
     def reset(
@@ -127,6 +131,7 @@ class ArmGroup:
             self._returns[k] += team
             self._lengths[k] += 1
             slot_infos = [arm_infos[a] for a in agents]
+            self._tallies[k].add(slot_infos[0])
             terminated, truncated = bool(term[agents[0]]), bool(trunc[agents[0]])
             if terminated or truncated:
                 dones[lo:hi] = True
@@ -144,11 +149,16 @@ class ArmGroup:
             if i > 0:
                 # Counted once per arm, on the reporting slot (see the module docstring).
                 info.pop("is_success", None)
-        slot_infos[0]["episode"] = {
+        tally = self._tallies[k]
+        episode: dict[str, float | int] = {
             "r": float(self._returns[k]),
             "l": int(self._lengths[k]),
             "t": round(time.perf_counter() - self._t_start, 6),
         }
+        episode.update({f"r_{name}": value for name, value in tally.term_returns.items()})
+        episode["contact_events"] = tally.contact_events
+        episode["contact_time"] = tally.contact_time_s
+        slot_infos[0]["episode"] = episode
 
     # -- attribute access, one value per arm ---------------------------------------------
     def get_attr(self, name: str, arms: Iterable[int]) -> list[Any]:

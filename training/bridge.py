@@ -21,10 +21,15 @@ Properties (each has a test in ``tests/test_bridge.py``):
   ``num_workers`` subprocesses (``forkserver``/``spawn``; 0 = in this process).
 * **Episode statistics.** At an arm's episode end its *reporting slot* (the base
   module, ``module_0``) carries ``infos[i]["episode"] = {"r": return, "l": steps,
-  "t": seconds}`` — the team return of the arm, as SB3's ``Monitor`` would report —
+  "t": seconds, ...}`` — the team return of the arm, as SB3's ``Monitor`` would report —
   and ``infos[i]["is_success"]``; the arm's other slots drop ``is_success`` at that
   step. SB3's ``ep_info_buffer``/``ep_success_buffer`` (``rollout/ep_rew_mean``,
-  ``rollout/success_rate``) thus count every arm-episode exactly once.
+  ``rollout/success_rate``) thus count every arm-episode exactly once. The ``episode``
+  dict also holds ``r_<term>``, the episode sum of each ``infos[agent]["reward_terms"]``
+  entry (``r_progress``, ``r_success``, ``r_collision``, ``r_action``), ``contact_events``
+  (contacts that start) and ``contact_time`` (s in contact), counted as ``mdc-eval`` does
+  (:class:`training.evaluation.EpisodeTally`); ``training.callbacks.RewardTermsCallback``
+  logs their means as ``rollout/ep_<key>_mean``.
 
 SuperSuit is not used: 3.11 crashes on ``PPO(seed=…)`` with SB3 2.9, drops the reset
 seed and never marks truncation.

@@ -1,11 +1,12 @@
-"""Training callbacks: a tqdm progress bar and a periodic evaluation that runs MDC on the same seeds."""
+"""Training callbacks: a tqdm progress bar, a periodic evaluation that runs MDC on the same seeds, and
+the mean of the episode statistics the VecEnvs add beyond SB3's return, length and time."""
 
 from __future__ import annotations
 
 import csv
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ from tqdm.auto import tqdm
 
 from training.evaluation import EpisodeResult, Summary, mdc_actor, summarize
 
-__all__ = ["ComparisonEvalCallback", "TqdmProgressCallback"]
+__all__ = ["ComparisonEvalCallback", "RewardTermsCallback", "TqdmProgressCallback"]
 
 
 class TqdmProgressCallback(BaseCallback):
@@ -54,6 +55,46 @@ class TqdmProgressCallback(BaseCallback):
             self.bar = None
 
 
+class RewardTermsCallback(BaseCallback):
+    """At every rollout end, log ``rollout/ep_<key>_mean`` for each extra numeric key of the episode infos.
+
+    SB3 keeps each finished episode's ``info["episode"]`` dict in ``model.ep_info_buffer``
+    and logs only ``r`` and ``l`` (``rollout/ep_rew_mean``, ``rollout/ep_len_mean``). The
+    VecEnvs of this project add the episode sum of each reward term (``r_<term>``, e.g.
+    ``r_progress``) and ``contact_events`` / ``contact_time`` (s); this logs their means over
+    the buffer (the episodes that carry the key), in SB3's ``rollout/`` group. Nothing is
+    logged when the dicts hold only ``r``, ``l``, ``t``.
+    """
+
+    def __init__(self, verbose: int = 0) -> None:
+        super().__init__(verbose)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        for key, value in _episode_info_means(self.model.ep_info_buffer or ()).items():
+            self.logger.record(f"rollout/ep_{key}_mean", value)
+
+
+#: The keys of SB3's own ``Monitor`` episode dicts: return, length, wall time.
+_SB3_EPISODE_KEYS = frozenset({"r", "l", "t"})
+
+
+def _episode_info_means(episodes: Sequence[Mapping[str, Any]] | Any) -> dict[str, float]:
+    """Mean of each numeric key beyond ``r``/``l``/``t`` over the episode dicts that hold it (first-seen order)."""
+    values: dict[str, list[float]] = {}
+    for episode in episodes:
+        for key, value in episode.items():
+            if key not in _SB3_EPISODE_KEYS and _is_number(value):
+                values.setdefault(key, []).append(float(value))
+    return {key: float(np.mean(v)) for key, v in values.items()}
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
 Evaluator = Callable[[Any, Sequence[int]], list[EpisodeResult]]
 
 
@@ -64,9 +105,14 @@ class ComparisonEvalCallback(BaseCallback):
     evaluation) and logged again at every evaluation, which puts both curves on the
     same TensorBoard chart: ``eval/success_rate`` vs ``eval/mdc_success_rate``,
     ``eval/median_time_to_goal`` vs ``eval/mdc_median_time_to_goal`` (s, over
-    successful episodes), ``eval/mean_final_distance`` (m), ``eval/mean_collisions``.
-    Rows are appended to ``<run_dir>/eval.csv``; the best model (highest success rate,
-    then shortest median time) is saved to ``<run_dir>/best_model.zip``.
+    successful episodes), ``eval/mean_final_distance`` (m), ``eval/mean_collisions``,
+    the contact metrics (``eval/success_without_contact``, ``eval/contact_episode_share``,
+    ``eval/mean_contact_events``, ``eval/mean_contact_time_s``) and each reward term's mean
+    return (``eval/return_<term>``): every key of :meth:`Summary.as_dict`.
+    Rows are appended to ``<run_dir>/eval.csv``; the best model is saved to
+    ``<run_dir>/best_model.zip``: highest success rate without contact, then highest
+    success rate, then shortest median time (without obstacles the first two are equal,
+    so this is success rate, then time).
 
     Args:
         evaluate_model: ``(model, seeds) → results`` for the learned policy.
@@ -94,7 +140,7 @@ class ComparisonEvalCallback(BaseCallback):
         self.mdc_summary: Summary | None = None
         self.history: list[dict[str, float]] = []
         self._last_eval = -math.inf
-        self._best: tuple[float, float] = (-math.inf, -math.inf)
+        self._best: tuple[float, float, float] = (-math.inf, -math.inf, -math.inf)
 
     def _init_callback(self) -> None:
         # On --resume, continue counting from the loaded model's timesteps.
@@ -103,8 +149,7 @@ class ComparisonEvalCallback(BaseCallback):
             with open(self.run_dir / "eval.csv", newline="") as f:
                 rows = list(csv.DictReader(f))
             for row in rows:
-                score = (float(row["success_rate"]), -_nan_to_inf(float(row["median_time_to_goal"])))
-                self._best = max(self._best, score)
+                self._best = max(self._best, _row_score(row))
 
     def _on_step(self) -> bool:
         if self.eval_freq > 0 and self.num_timesteps - self._last_eval >= self.eval_freq:
@@ -135,9 +180,11 @@ class ComparisonEvalCallback(BaseCallback):
         self._write(row, learned)
         if self.verbose:
             line = f"eval @ {self.num_timesteps}: success {learned.success_rate:.2f}"
+            line += f" (contact-free {learned.success_without_contact:.2f})"
             line += f", median time {learned.median_time_to_goal:.2f} s"
             if mdc is not None:
-                line += f" | MDC {mdc.success_rate:.2f}, {mdc.median_time_to_goal:.2f} s"
+                line += f" | MDC {mdc.success_rate:.2f} (contact-free {mdc.success_without_contact:.2f})"
+                line += f", {mdc.median_time_to_goal:.2f} s"
             tqdm.write(line)
         return row
 
@@ -155,10 +202,27 @@ class ComparisonEvalCallback(BaseCallback):
             if new:
                 writer.writeheader()
             writer.writerow(row)
-        score = (learned.success_rate, -_nan_to_inf(learned.median_time_to_goal))
+        score = _score(learned.success_without_contact, learned.success_rate, learned.median_time_to_goal)
         if score > self._best:
             self._best = score
             self.model.save(self.run_dir / "best_model.zip")
+
+
+def _score(success_without_contact: float, success_rate: float, median_time: float) -> tuple[float, float, float]:
+    """The best-model order, largest best: contact-free successes, then successes, then speed."""
+    return (success_without_contact, success_rate, -_nan_to_inf(median_time))
+
+
+def _row_score(row: Mapping[str, str]) -> tuple[float, float, float]:
+    """:func:`_score` of an ``eval.csv`` row; files written before the contact metrics lack that
+    column, and their success rate stands in for it (exact without obstacles, an upper bound with)."""
+    success_rate = float(row["success_rate"])
+    without_contact = row.get("success_without_contact")
+    return _score(
+        float(without_contact) if without_contact not in (None, "") else success_rate,
+        success_rate,
+        float(row["median_time_to_goal"]),
+    )
 
 
 def _nan_to_inf(value: float) -> float:

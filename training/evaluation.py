@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import gymnasium as gym
@@ -18,6 +18,7 @@ import numpy as np
 
 __all__ = [
     "EpisodeResult",
+    "EpisodeTally",
     "Summary",
     "mdc_actor",
     "run_gym_episodes",
@@ -38,6 +39,11 @@ class EpisodeResult:
 
     ``time_to_goal`` is the simulated time (s) of the first step within the success
     tolerance, NaN if never; ``final_distance`` in m; ``collisions`` summed contacts.
+    Contacts as ``mdc-eval`` counts them (``baselines.evaluate.run_episode``):
+    ``contact_events`` the steps with contact after a step without (the start pose is
+    free), ``contact_time_s`` the steps with contact times the control period (s).
+    ``term_returns`` maps each ``info["reward_terms"]`` entry to its episode sum (for the
+    goal-conditioned Gymnasium view these are the parallel env's terms, not its HER reward).
     """
 
     seed: int
@@ -47,12 +53,34 @@ class EpisodeResult:
     collisions: int
     steps: int
     episode_return: float
+    contact_events: int = 0
+    contact_time_s: float = 0.0
+    term_returns: Mapping[str, float] = field(default_factory=dict, hash=False)
+
+    @property
+    def success_without_contact(self) -> bool:
+        """Reached the goal and touched nothing in the whole episode (``mdc-eval``'s definition)."""
+        return self.success and self.collisions == 0
 
 
 @dataclass(frozen=True)
 class Summary:
-    """Aggregates over episodes: success rate (0-1), median time to goal over successes (s, NaN if none),
-    mean final distance (m), mean contacts per episode, mean return."""
+    """Aggregates over episodes (rates 0-1, times s, distances m).
+
+    ===========================  ========================================================================
+    ``episodes``                 episodes evaluated
+    ``success_rate``             share that reached the goal
+    ``median_time_to_goal``      over the successful episodes (NaN if none)
+    ``mean_final_distance``      end effector to goal at the end
+    ``mean_collisions``          summed contacts per episode (grows with the control rate)
+    ``mean_return``              episode return
+    ``success_without_contact``  share that reached the goal without ever touching an obstacle
+    ``contact_episode_share``    share with any contact
+    ``mean_contact_events``      contacts that start, per episode
+    ``mean_contact_time_s``      time in contact per episode
+    ``term_returns``             mean episode sum of each reward term; ``as_dict`` keys ``return_<term>``
+    ===========================  ========================================================================
+    """
 
     episodes: int
     success_rate: float
@@ -60,9 +88,17 @@ class Summary:
     mean_final_distance: float
     mean_collisions: float
     mean_return: float
+    success_without_contact: float
+    contact_episode_share: float
+    mean_contact_events: float
+    mean_contact_time_s: float
+    term_returns: Mapping[str, float] = field(default_factory=dict, hash=False)
 
     def as_dict(self) -> dict[str, float]:
-        return asdict(self)
+        """The fields as one flat dict; each reward term's mean return as ``return_<term>``."""
+        flat = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "term_returns"}
+        flat.update({f"return_{name}": value for name, value in self.term_returns.items()})
+        return flat
 
 
 def summarize(results: Sequence[EpisodeResult]) -> Summary:
@@ -77,7 +113,57 @@ def summarize(results: Sequence[EpisodeResult]) -> Summary:
         mean_final_distance=float(np.mean([r.final_distance for r in results])),
         mean_collisions=float(np.mean([r.collisions for r in results])),
         mean_return=float(np.mean([r.episode_return for r in results])),
+        success_without_contact=float(np.mean([r.success_without_contact for r in results])),
+        contact_episode_share=float(np.mean([r.collisions > 0 for r in results])),
+        mean_contact_events=float(np.mean([r.contact_events for r in results])),
+        mean_contact_time_s=float(np.mean([r.contact_time_s for r in results])),
+        term_returns=_mean_term_returns(results),
     )
+
+
+def _mean_term_returns(results: Sequence[EpisodeResult]) -> dict[str, float]:
+    """Each reward term's mean episode sum, over the episodes that report it (first-seen order)."""
+    names = dict.fromkeys(name for r in results for name in r.term_returns)
+    return {name: float(np.mean([r.term_returns[name] for r in results if name in r.term_returns])) for name in names}
+
+
+class EpisodeTally:
+    """Contacts and reward-term sums of one episode, accumulated from the per-step shared info.
+
+    The contact counts are ``mdc-eval``'s (``baselines.evaluate.run_episode``), so the two
+    tools agree on the same episode: a contact event is a step with ``collisions > 0`` after
+    one without (the start pose is checked free), contact time is the steps with contact
+    times the control period, the ``time`` of the first step (``time`` counts from 0 at reset).
+    Also used by :class:`training.arms.ArmGroup` for the bridge's episode statistics.
+    """
+
+    __slots__ = ("contact_events", "contact_steps", "control_period", "term_returns", "_touching")
+
+    def __init__(self) -> None:
+        self.contact_events = 0
+        self.contact_steps = 0
+        self.control_period = math.nan
+        self.term_returns: dict[str, float] = {}
+        self._touching = False
+
+    def add(self, info: Mapping[str, Any]) -> None:
+        touching = info.get("collisions", 0) > 0
+        if touching:
+            self.contact_steps += 1
+            if not self._touching:
+                self.contact_events += 1
+        self._touching = touching
+        if math.isnan(self.control_period):
+            self.control_period = float(info.get("time", math.nan))
+        terms = info.get("reward_terms")
+        if terms:
+            sums = self.term_returns
+            for name, value in terms.items():
+                sums[name] = sums.get(name, 0.0) + float(value)
+
+    @property
+    def contact_time_s(self) -> float:
+        return self.contact_steps * self.control_period if self.contact_steps else 0.0
 
 
 class _Tracker:
@@ -90,6 +176,7 @@ class _Tracker:
         self.steps = 0
         self.episode_return = 0.0
         self.distance = math.nan
+        self.tally = EpisodeTally()
 
     def add(self, reward: float, info: Mapping[str, Any]) -> None:
         self.steps += 1
@@ -98,6 +185,7 @@ class _Tracker:
         self.distance = float(info["distance"])
         if info["is_success"] and math.isnan(self.first_success):
             self.first_success = float(info["time"])
+        self.tally.add(info)
 
     def result(self) -> EpisodeResult:
         return EpisodeResult(
@@ -108,6 +196,9 @@ class _Tracker:
             collisions=self.collisions,
             steps=self.steps,
             episode_return=self.episode_return,
+            contact_events=self.tally.contact_events,
+            contact_time_s=self.tally.contact_time_s,
+            term_returns=dict(self.tally.term_returns),
         )
 
 
