@@ -56,6 +56,16 @@ Obstacle avoidance (``avoidance=``)
   they are sent (they are re-sent every step while the condition holds). Messages
   travel hop by hop as in eqs. 2-3: the receiver maps points into its frame with the
   sender's joint angles (part of the message) and its own link length.
+
+Where the chain avoider's messages come from
+--------------------------------------------
+With the env's ``neighbour_hops=k`` (:mod:`mdc_env.messages`) every observation carries the
+sensor readings of the ``k`` neighbours on each side, already mapped into the module's frame.
+The chain avoider then takes its constraints from the end-effector-side blocks of its *own
+observation* (the channel a learned policy sees) instead of relaying its own messages: both
+kinds of controller act on exactly the same information, and each module acts alone (no
+ordering, ``predict`` works row by row). With ``k = 0`` (the default observation) it relays
+constraints module to module as before, as far as ``chain.depth`` hops.
 """
 
 from __future__ import annotations
@@ -70,6 +80,7 @@ import numpy as np
 from baselines.chain import ChainConfig, Constraint, chain_rates, own_constraint, relay_constraints
 from baselines.module_frames import closest_axis_point, relay_request, repel_direction, theta_y_axis
 from mdc_env.env import OBS, OBS_DIM
+from mdc_env.messages import NEIGHBOUR, NEIGHBOUR_DIM
 
 __all__ = [
     "AVOIDANCE_MODES",
@@ -77,6 +88,7 @@ __all__ = [
     "MDCConfig",
     "MDCController",
     "JOINT_SIGN",
+    "channel_constraints",
     "joint_goal",
     "literal_avoidance",
     "paper_rotational_goal",
@@ -288,11 +300,12 @@ class MDCController:
         for interface compatibility.
         """
         obs = np.asarray(observation, dtype=float)
+        act = self.chain_module_action if self.config.avoidance == "chain" else self.module_action
         if obs.ndim == 1:
-            return self.module_action(obs)[0].astype(np.float32), None
+            return act(obs)[0].astype(np.float32), None
         if obs.ndim != 2:
             raise ValueError(f"observation must have shape ({OBS_DIM},) or (B, {OBS_DIM}), got {obs.shape}")
-        return np.stack([self.module_action(row)[0] for row in obs]).astype(np.float32), None
+        return np.stack([act(row)[0] for row in obs]).astype(np.float32), None
 
     def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Parallel-env form: every module's action from its own observation (and, with broadcast, messages).
@@ -302,6 +315,11 @@ class MDCController:
         count is one larger: that is how the modules are wired, no global index is used.
         """
         if self.config.avoidance == "chain":
+            if any(np.shape(obs)[-1] > OBS_DIM for obs in observations.values()):
+                # The env's neighbour channel carries the constraints: every module acts on its own observation.
+                return {
+                    agent: self.chain_module_action(obs)[0].astype(np.float32) for agent, obs in observations.items()
+                }
             # Constraints travel from the end effector towards the base, one hop per module.
             return _down_the_chain(observations, self.chain_module_action, None)
         if not self.config.broadcast:
@@ -324,7 +342,10 @@ class MDCController:
         cfg = self.config
         length = float(obs[OBS["link_length"]][0])
         angles = obs[OBS["joint_angles"]]
-        held = [] if received is None else list(relay_constraints(received[0], received[1], length))
+        if obs.shape[0] > OBS_DIM:
+            held = channel_constraints(obs, cfg.chain.depth)
+        else:
+            held = [] if received is None else list(relay_constraints(received[0], received[1], length))
         if obs[OBS["proximity"]][0] > 0.5:
             point = obs[OBS["obstacle_point"]]
             held.append(own_constraint(point, float(obs[OBS["obstacle_distance"]][0]), length, cfg.chain.depth))
@@ -354,11 +375,32 @@ class MDCController:
             self._control_dt = float(control_dt)
 
 
+def channel_constraints(obs: np.ndarray, depth: int | None = None) -> list[Constraint]:
+    """The constraints a module reads from its observation's neighbour blocks (``neighbour_hops=k``):
+    one per end-effector-side neighbour within ``depth`` hops (``None``: all ``k``) whose sensor fires,
+    its points already in this module's frame (m)."""
+    blocks = obs[OBS_DIM:].reshape(-1, NEIGHBOUR_DIM)
+    hops = blocks.shape[0] // 2  # blocks: +1 … +k (towards the end effector), then −1 … −k
+    reach = hops if depth is None else min(hops, int(depth))
+    out = []
+    # Farthest first: the order in which relayed constraints arrive (the projections are applied in turn).
+    for block in blocks[:reach][::-1]:
+        if block[NEIGHBOUR["present"]][0] > 0.5 and block[NEIGHBOUR["proximity"]][0] > 0.5:
+            distance = float(block[NEIGHBOUR["obstacle_distance"]][0])
+            out.append(Constraint(block[NEIGHBOUR["arm_point"]], block[NEIGHBOUR["obstacle_point"]], distance))
+    return out
+
+
 def _module_observation(obs: np.ndarray) -> tuple[np.ndarray, bool]:
-    """One module's observation as float64, checked for shape, and whether the module is healthy."""
+    """One module's observation as float64, checked for shape, and whether the module is healthy.
+
+    The observation is the env's 18 entries, optionally followed by ``2k`` neighbour blocks
+    (``neighbour_hops=k``); only the chain avoider reads the blocks."""
     obs = np.asarray(obs, dtype=float)
-    if obs.shape != (OBS_DIM,):
-        raise ValueError(f"a module observation has shape ({OBS_DIM},), got {obs.shape}")
+    if obs.ndim != 1 or obs.shape[0] < OBS_DIM or (obs.shape[0] - OBS_DIM) % (2 * NEIGHBOUR_DIM):
+        raise ValueError(
+            f"a module observation has shape ({OBS_DIM} + {2 * NEIGHBOUR_DIM}·k,) for neighbour_hops=k, got {obs.shape}"
+        )
     return obs, bool(obs[OBS["healthy"]][0] >= 0.5)
 
 

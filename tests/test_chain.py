@@ -168,3 +168,51 @@ def test_chain_reaches_the_paper_two_bars_goal_without_contact():
         contacts += infos["module_0"]["collisions"]
     assert infos["module_0"]["is_success"] and contacts == 0
     env.close()
+
+
+# -- the chain avoider on the env's neighbour channel ------------------------------------------------
+def _chain_episode_actions(seed: int, hops: int):
+    """(channel actions, relay actions) at every step of a kinematic blocking_bars episode driven by the channel."""
+    from mdc_env.core import OBS_DIM
+
+    env = mdc_env.parallel_env(scenario="blocking_bars", neighbour_hops=hops, backend="kinematic")
+    controller = MDCController(avoidance="chain")
+    controller.reset(env)
+    observations, _ = env.reset(seed=seed)
+    pairs = []
+    while env.agents:
+        channel = controller.act(observations)
+        relay = controller.act({agent: obs[:OBS_DIM] for agent, obs in observations.items()})
+        pairs.append((channel, relay, observations))
+        observations, *_ = env.step(channel)
+    env.close()
+    return pairs
+
+
+def test_chain_on_the_neighbour_channel_acts_as_the_relayed_chain_when_the_channel_reaches_the_base():
+    pairs = _chain_episode_actions(10000, hops=5)
+    assert any(obs[a][10] > 0.5 for _, _, obs in pairs for a in obs), "the episode must sense the bars"
+    worst = max(float(np.abs(ch[a] - re[a]).max()) for ch, re, _ in pairs for a in ch)
+    assert worst < 1e-5  # the same constraints, in the same order; only float32 rounding of the points differs
+
+
+def test_chain_reads_only_as_far_as_the_channel_reaches():
+    pairs = _chain_episode_actions(10000, hops=1)
+    # With one hop a base-side module misses what two or more hops away sense: the actions differ somewhere.
+    assert max(float(np.abs(ch[a] - re[a]).max()) for ch, re, _ in pairs for a in ch) > 1e-3
+
+
+def test_chain_predict_on_channel_rows_equals_its_multi_agent_form():
+    channel, _, observations = next(
+        p for p in _chain_episode_actions(10000, hops=2) if any(o[10] > 0.5 for o in p[2].values())
+    )
+    controller = MDCController(avoidance="chain")
+    controller.reset(type("Env", (), {"control_dt": 0.05})())
+    agents = sorted(observations)
+    rows, _ = controller.predict(np.stack([observations[a] for a in agents]))
+    np.testing.assert_array_equal(rows, np.stack([channel[a] for a in agents]))
+
+
+def test_mdc_rejects_an_observation_of_no_neighbour_layout():
+    with pytest.raises(ValueError, match="neighbour_hops"):
+        MDCController(avoidance="chain").predict(np.zeros(20, dtype=np.float32))
