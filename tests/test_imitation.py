@@ -57,3 +57,13 @@ def test_cloning_lowers_the_action_error_and_writes_a_model_mdc_train_can_load(t
 def test_bad_input_stops_with_a_line_naming_the_field(tmp_path, extra, message):
     with pytest.raises(SystemExit, match=message):
         imitation.main(["--scenario", "random_reach", "--out", str(tmp_path / "x"), *TINY, *extra])
+
+
+def test_dagger_rounds_add_student_episodes_labelled_by_the_teacher(tmp_path):
+    out = tmp_path / "dagger"
+    argv = ["--scenario", "random_reach", "--teacher", "off", "--episodes", "2", "--epochs", "1", "--out", str(out)]
+    rounds = ["--dagger-rounds", "1", "--dagger-episodes", "2", "--dagger-epochs", "1"]
+    assert imitation.main([*argv, *TINY, *rounds, "--env-kwargs", "max_cycles=10"]) == 0
+    record = json.loads(out.with_suffix(".json").read_text())
+    assert len(record["dagger_rounds"]) == 1 and record["dagger_rounds"][0]["episodes"] == 2
+    assert record["samples"] > 2 * 6  # the first data plus the student's episodes

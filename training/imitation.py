@@ -15,7 +15,10 @@ function a shared local policy can represent. This module clones it (or any MDC 
    network, features, ``log_std_init``) has its action mean fitted to the teacher's actions
    (mean squared error) and its value function to the discounted returns of the episodes
    (the block's ``gamma``), so that PPO fine-tuning starts from a consistent critic.
-3. **Output.** ``<out>.zip`` (load with ``mdc-train --init-from``), ``<out>.json`` (the
+3. **DAgger** (``--dagger-rounds R``): a clone drifts off the teacher's paths into states it
+   never saw. Each round runs ``--dagger-episodes`` episodes with the *student* acting, labels
+   every state with the teacher's action, adds them to the data and refits.
+4. **Output.** ``<out>.zip`` (load with ``mdc-train --init-from``), ``<out>.json`` (the
    command, settings, data size and the fit's losses).
 
 Example::
@@ -93,8 +96,12 @@ def collect(
     noise: float,
     gamma: float,
     step_penalty: float,
+    student: Any = None,
 ) -> Demonstrations:
-    """Run ``episodes`` teacher episodes on the kinematic backend (see the module docstring)."""
+    """Run ``episodes`` episodes on the kinematic backend, every module labelled with the teacher's action
+    (see the module docstring). The arm executes the teacher's actions plus noise, or, given a
+    ``student`` (an SB3 model), the student's deterministic actions (DAgger: the states the student
+    itself reaches, labelled by the teacher)."""
     controller = _teacher(teacher)
     env = mdc_env.parallel_env(**{**env_kwargs, "backend": "kinematic"})
     controller.reset(env)
@@ -109,7 +116,11 @@ def collect(
                 labels = controller.act(obs)
                 observations.append(np.stack([obs[a] for a in agents]))
                 actions.append(np.stack([labels[a] for a in agents]))
-                executed = {a: np.clip(labels[a] + noise * rng.standard_normal(2), -1.0, 1.0) for a in agents}
+                if student is not None:
+                    rows = student.predict(observations[-1], deterministic=True)[0]
+                    executed = dict(zip(agents, rows, strict=True))
+                else:
+                    executed = {a: np.clip(labels[a] + noise * rng.standard_normal(2), -1.0, 1.0) for a in agents}
                 obs, reward, *_ = env.step(executed)
                 rewards.append(float(reward[agents[0]]) - step_penalty)
             returns.extend(_discounted(rewards, gamma))
@@ -152,6 +163,29 @@ def clone(model: Any, data: Demonstrations, epochs: int, batch_size: int, learni
     return {"epochs": history}
 
 
+def _concatenate(parts: Sequence[Demonstrations]) -> Demonstrations:
+    fields = ("observations", "actions", "returns")
+    return Demonstrations(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
+
+
+def _gather(
+    params: Mapping[str, Any],
+    counts: Mapping[str, int],
+    args: argparse.Namespace,
+    gamma: float,
+    penalty: float,
+    first_seed: int,
+    student: Any = None,
+) -> tuple[Demonstrations, int]:
+    """``counts[name]`` episodes of each scenario (seeds from ``first_seed`` on), and the next unused seed."""
+    parts, seed = [], first_seed
+    for name, episodes in counts.items():
+        kwargs = train_mod.resolved(train_mod.env_kwargs_for(name, params))
+        parts.append(collect(kwargs, args.teacher, episodes, seed, args.noise, gamma, penalty, student))
+        seed += episodes
+    return _concatenate(parts), seed
+
+
 def _mixture(scenario: str, params: Mapping[str, Any]) -> dict[str, float]:
     """The scenarios of the block's last curriculum stage (the task trained for), or the scenario alone."""
     stages = train_mod.parse_stages("shared", params)
@@ -170,19 +204,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--epochs", type=int, default=30, help="passes over the data")
     parser.add_argument("--batch-size", type=int, default=4096)
     parser.add_argument("--learning-rate", type=float, default=1e-3)
+    parser.add_argument(
+        "--dagger-rounds", type=int, default=0, help="rounds of student episodes labelled by the teacher"
+    )
+    parser.add_argument("--dagger-episodes", type=int, default=200, help="student episodes per DAgger round")
+    parser.add_argument("--dagger-epochs", type=int, default=10, help="passes over all data after each round")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--hyperparams", type=Path, default=train_mod.hyperparams_path("ppo", "shared"))
     parser.add_argument("--params", nargs="+", default=[], metavar="KEY=VALUE", help="override hyperparameters")
     parser.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY=VALUE", help="override env arguments")
     parser.add_argument("--out", type=Path, required=True, help="output path without extension")
     args = parser.parse_args(argv)
-    for name in ("episodes", "epochs", "batch_size"):
+    if args.dagger_rounds < 0:
+        raise SystemExit("training.imitation: --dagger-rounds must be at least 0")
+    for name in ("episodes", "epochs", "batch_size", "dagger_episodes", "dagger_epochs"):
         if getattr(args, name) < 1:
             raise SystemExit(f"training.imitation: --{name.replace('_', '-')} must be at least 1")
     if not 0.0 <= args.noise < 1.0:
         raise SystemExit(f"training.imitation: --noise must be in [0, 1), got {args.noise}")
-    if args.seed < 0 or args.seed + args.episodes > FIRST_HELD_OUT_SEED:
-        raise SystemExit(f"training.imitation: seeds {args.seed}..{args.seed + args.episodes - 1} reach held-out seeds")
+    last_seed = args.seed + args.episodes + args.dagger_rounds * args.dagger_episodes - 1
+    if args.seed < 0 or last_seed >= FIRST_HELD_OUT_SEED:
+        raise SystemExit(f"training.imitation: seeds {args.seed}..{last_seed} reach the held-out seeds from 10000")
     torch.set_num_threads(1)
     overrides = train_mod.parse_assignments(args.params)
     if args.env_kwargs:
@@ -192,16 +234,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     gamma = float(params.get("gamma", 0.99))
     penalty = float(params.get("step_penalty", 0.0))
     started = time.perf_counter()
-    parts, first = [], args.seed
-    weights = np.array(list(mixture.values()), dtype=float)
     counts = curriculum.split_arms(mixture, args.episodes)
-    for name in mixture:
-        kwargs = train_mod.resolved(train_mod.env_kwargs_for(name, params))
-        parts.append(collect(kwargs, args.teacher, counts[name], first, args.noise, gamma, penalty))
-        first += counts[name]
-    data = Demonstrations(
-        *(np.concatenate([getattr(p, f) for p in parts]) for f in ("observations", "actions", "returns"))
-    )
+    data, next_seed = _gather(params, counts, args, gamma, penalty, args.seed)
     collect_s = time.perf_counter() - started
     small = {**params, "n_arms": 1, "curriculum": None}
     venv = train_mod.build_env("shared", args.scenario, small)
@@ -209,14 +243,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     if model.observation_space.shape[0] != data.observations.shape[1]:
         raise SystemExit("training.imitation: the teacher's observations do not match the policy's")
     fit = clone(model, data, args.epochs, args.batch_size, args.learning_rate, args.seed)
+    rounds = []
+    for r in range(args.dagger_rounds):
+        # DAgger: the states the student reaches, labelled by the teacher, added to the data.
+        round_counts = curriculum.split_arms(mixture, args.dagger_episodes)
+        extra, next_seed = _gather(params, round_counts, args, gamma, penalty, next_seed, student=model)
+        data = _concatenate([data, extra])
+        rounds.append(clone(model, data, args.dagger_epochs, args.batch_size, args.learning_rate, args.seed + r + 1))
+    if next_seed > FIRST_HELD_OUT_SEED:
+        raise SystemExit(f"training.imitation: the episodes' seeds reached {next_seed}, into the held-out seeds")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     model.save(args.out.with_suffix(".zip"))
     venv.close()
     record = {
         "command": shlex.join(["python", "-m", "training.imitation", *(argv if argv is not None else sys.argv[1:])]),
         "teacher": args.teacher,
-        "mixture": {name: counts[name] for name in mixture},
-        "mixture_weights": dict(zip(mixture, weights.tolist(), strict=True)),
+        "mixture": counts,
+        "mixture_weights": dict(mixture),
+        "dagger_rounds": [{"episodes": args.dagger_episodes, **fit_round} for fit_round in rounds],
         "samples": data.size,
         "noise": args.noise,
         "seed": args.seed,
@@ -225,7 +269,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         **fit,
     }
     args.out.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
-    last = fit["epochs"][-1]
+    last = (rounds[-1] if rounds else fit)["epochs"][-1]
     print(
         f"training.imitation: {data.size} module-samples from {args.episodes} {args.teacher} episodes; "
         f"action MSE {last['action_mse']:.4f}; wrote {args.out.with_suffix('.zip')}"
