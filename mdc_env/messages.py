@@ -119,47 +119,55 @@ def observation_space(hops: int) -> spaces.Box:
 
 
 @lru_cache(maxsize=64)
-def _pair_index(num_modules: int, hops: int) -> np.ndarray:
-    """``(N·2k,)`` flat indices into a ``(N, N + 1)`` receiver × sender table, module-major, block order;
-    a sender beyond the arm's end points at the table's last column (all zeros)."""
+def _pairs(num_modules: int, hops: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``P = N·2k`` (receiver, sender) pairs of every block, module-major in block order, as
+    ``senders (P,)`` (a missing one replaced by the receiver: any valid index, the block is zeroed),
+    ``missing (P,)`` and ``flat (P, 6)``: where :func:`neighbour_block`'s ``(2N, 3N)`` table of every
+    point in every frame holds the pair's (arm point, obstacle point)."""
     n = num_modules
     offsets = np.array(neighbour_offsets(hops), dtype=np.int64)
     receivers = np.repeat(np.arange(n), offsets.size)
     senders = receivers + np.tile(offsets, n)
-    senders = np.where((senders >= 0) & (senders < n), senders, n)
-    index = receivers * (n + 1) + senders
-    index.flags.writeable = False
-    return index
+    missing = (senders < 0) | (senders >= n)
+    senders = np.where(missing, receivers, senders)
+    # Row 2s + p (sender s's point p: 0 arm, 1 obstacle), column 3i + c (coordinate c in receiver i's frame).
+    point, axis = np.arange(2)[:, None], np.arange(3)[None, :]
+    flat = ((2 * senders[:, None, None] + point) * (3 * n) + 3 * receivers[:, None, None] + axis).reshape(-1, 6)
+    for array in (senders, missing, flat):
+        array.flags.writeable = False
+    return senders, missing, flat
 
 
 def neighbour_block(readings: Readings, constants: ArmConstants, hops: int) -> np.ndarray:
     """``(B, N, 2·9·k)`` float32 neighbour blocks of every module of ``B`` arms (layout in the module docstring).
 
     Numpy, vectorised and with few calls (their per-call cost dominates on arrays this small): every
-    module's two points are mapped to the world, then into every module's frame in one batched
-    product (an ``N × N`` table, tiny for any real arm), and each block is gathered from that table.
+    module's two points are mapped to the world, then into every module's frame by one ``(2N × 3) ·
+    (3 × 3N)`` product per arm, from which each block takes its pair's six coordinates.
     """
     k = check_neighbour_hops(hops)
     b, n = readings.proximity.shape
     if k == 0:
         return np.zeros((b, n, 0), dtype=np.float32)
-    rotations, origins = readings.rotations, readings.origins
-    # Each sender's axis point and sensed point in its own frame, as the columns of (B, N, 3, 2).
-    own = np.zeros((b, n, 3, 2))
-    own[..., 1] = readings.obstacle_point
-    own[..., 2, 0] = np.minimum(np.maximum(readings.obstacle_point[..., 2], 0.0), constants.lengths)
-    world = rotations @ own + origins[..., None]  # R_j p + o_j
-    # Row vectors times R_i: R_iᵀ (w_j − o_i) for every receiver i (axis 1) and point of every sender j.
-    points = world.transpose(0, 1, 3, 2).reshape(b, 1, 2 * n, 3)
-    local = (points - origins[:, :, None, :]) @ rotations  # (B, N, 2N, 3)
-    firing = readings.proximity
-    table = np.zeros((b, n, n + 1, NEIGHBOUR_DIM), dtype=np.float32)  # receiver × sender, and a missing sender
-    table[:, :, :n, NEIGHBOUR["present"]] = 1.0
-    table[:, :, :n, NEIGHBOUR["proximity"]] = firing[:, None, :, None]
-    table[:, :, :n, _POINTS] = np.where(firing[:, None, :, None], local.reshape(b, n, n, 6), 0.0)
-    table[:, :, :n, NEIGHBOUR["obstacle_distance"]] = readings.obstacle_distance[:, None, :, None]
-    blocks = table.reshape(b, n * (n + 1), NEIGHBOUR_DIM)[:, _pair_index(n, k)]  # a new array
-    return blocks.reshape(b, n, 2 * NEIGHBOUR_DIM * k)
+    senders, missing, flat = _pairs(n, k)
+    rotations, origins, sensed = readings.rotations, readings.origins, readings.obstacle_point
+    # World points of every sender: its axis point nearest its sensed point, and the sensed point.
+    along = np.minimum(np.maximum(sensed[..., 2], 0.0), constants.lengths)  # (B, N) m along the link axis
+    world = np.empty((b, n, 2, 3))
+    np.add(origins, rotations[..., :, 2] * along[..., None], out=world[:, :, 0])
+    np.add(origins, (rotations @ sensed[..., None])[..., 0], out=world[:, :, 1])  # R_j p + o_j
+    # R_iᵀ (w − o_i) of every point w in every frame i: the rows w times R_i's columns, side by side.
+    columns = rotations.transpose(0, 2, 1, 3).reshape(b, 3, 3 * n)
+    table = world.reshape(b, 2 * n, 3) @ columns
+    table -= (origins[:, :, None, :] @ rotations).reshape(b, 1, 3 * n)
+    firing = readings.proximity[:, senders]  # (B, P)
+    out = np.empty((b, senders.size, NEIGHBOUR_DIM), dtype=np.float32)
+    out[..., NEIGHBOUR["present"]] = 1.0
+    out[..., NEIGHBOUR["proximity"]] = firing[..., None]
+    out[..., _POINTS] = np.where(firing[..., None], table.reshape(b, -1)[:, flat], 0.0)
+    out[..., NEIGHBOUR["obstacle_distance"]] = readings.obstacle_distance[:, senders, None]
+    out[:, missing] = 0.0  # beyond the arm's end: the whole block
+    return out.reshape(b, n, 2 * NEIGHBOUR_DIM * k)
 
 
 def neighbour_observations(
