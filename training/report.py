@@ -1234,8 +1234,14 @@ def _summary_table(blocks: Sequence[Mapping[str, Any]], learned: Sequence[str]) 
 def _family_note(family: Family) -> str:
     if family.obstacle_benchmark:
         path = VERIFIED_SETS[family.scenario].relative_to(VERIFIED_SETS[family.scenario].parents[2])
+        count = len(family.seeds)
+        which = (
+            f"The {count} seeds"
+            if count == len(family.seed_list)
+            else f"The first {count} of the {len(family.seed_list)} seeds"
+        )
         return (
-            f"The first {len(family.seeds)} seeds of `{path}`: episodes the centralized planner solved and drove to "
+            f"{which} of `{path}`: episodes the centralized planner solved and drove to "
             "the goal without contact on PyBullet (the sets `python -m baselines.obstacle_benchmark` runs), at the "
             "scenario's default control period. Every one is solvable, so *success w/o contact* is the share of "
             "solvable episodes finished without touching an obstacle."
