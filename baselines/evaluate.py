@@ -81,6 +81,7 @@ __all__ = [
     "load_sb3_model",
     "main",
     "make_policy",
+    "model_card_env_kwargs",
     "parse_env_kwargs",
     "read_seeds_file",
     "run_episode",
@@ -97,10 +98,13 @@ DEFAULT_PLANNER_TIME_BUDGET_S = 5.0
 class SB3Policy:
     """A saved stable-baselines3 model behind the common ``reset``/``act``/``predict`` interface.
 
-    Decentralized (observation space of shape ``(18,)``, or ``(22,)`` for a model trained on
+    Decentralized (observation space of shape ``(18,)``, ``(18 + 18k,)`` with the env's
+    ``neighbour_hops=k``, or ``(22,)`` for a model trained on
     :func:`training.features.with_error_features`): all modules' observations are stacked
     and fed to the one shared policy in a single batched ``predict``. Centralized
     (observation of the global ``state()``): one ``(2N,)`` action split across modules.
+    ``reset(env)`` settles which, from the env's spaces (an ``18 + 18k`` module observation
+    and an ``8N + 6`` global state can have the same size).
     """
 
     def __init__(self, model: Any, name: str = "sb3") -> None:
@@ -113,13 +117,22 @@ class SB3Policy:
 
     def reset(self, env: Any = None, seed: int | None = None) -> None:
         self._env = getattr(env, "parallel", env)
-        if not self.decentralized and self._env is not None:
-            expected = self._env.state_space.shape
-            if tuple(self.model.observation_space.shape) != tuple(expected):
-                raise ValueError(
-                    f"model observation shape {self.model.observation_space.shape} is neither one module's "
-                    f"({OBS_DIM},) nor this arm's global state {expected}"
-                )
+        if self._env is None or self._features is not None:
+            return
+        shape = tuple(self.model.observation_space.shape)
+        module = tuple(self._env.observation_space(self._env.possible_agents[0]).shape)
+        if shape == module:
+            self.decentralized = True
+            return
+        expected = tuple(self._env.state_space.shape)
+        joints = (2 * len(self._env.possible_agents),)
+        if shape != expected or tuple(self.model.action_space.shape) != joints:
+            raise ValueError(
+                f"model observation shape {shape} is neither one module's {module} nor, with {joints[0]} actions, "
+                f"this arm's global state {expected} (a model trained with neighbour messages needs the env's neighbour_hops: "
+                "--env-kwargs neighbour_hops=k, or its card's env_kwargs)"
+            )
+        self.decentralized = False
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic=True):
         return self.model.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
@@ -138,6 +151,20 @@ class SB3Policy:
         rows = np.asarray(action, dtype=np.float32).reshape(-1, 2)
         order = self._env.possible_agents
         return {a: rows[order.index(a)] for a in agents}
+
+
+def model_card_env_kwargs(policy: str) -> dict[str, Any]:
+    """The env arguments a saved model's card (``<model>.json`` beside the ``.zip``) says the policy
+    needs to observe what it was trained on (e.g. ``{"neighbour_hops": 5}``); ``{}`` without one."""
+    if not policy.endswith(".zip"):
+        return {}
+    card = Path(policy).with_suffix(".json")
+    try:
+        data = json.loads(card.read_text())
+    except (OSError, ValueError):
+        return {}
+    kwargs = data.get("env_kwargs") if isinstance(data, dict) else None
+    return dict(kwargs) if isinstance(kwargs, dict) else {}
 
 
 def _feature_fn(shape: tuple[int, ...]) -> Callable[[np.ndarray], np.ndarray] | None:
@@ -1102,7 +1129,7 @@ def evaluate_command(argv: Sequence[str] | None = None, out: Callable[[str], Non
     seeds = _seeds(parser, args)
     policy, label = _policy(parser, args, _mdc_config(parser, args))
     _check_outputs(parser, args)
-    env_kwargs = _env_kwargs(parser, args)
+    env_kwargs = {**model_card_env_kwargs(args.policy), **_env_kwargs(parser, args)}
     env = _make_checked_env(parser, args.scenario, env_kwargs)
     try:
         checked = _check_seeds_file_episodes(parser, args, env_kwargs, seeds)

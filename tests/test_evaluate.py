@@ -631,3 +631,24 @@ def test_planner_on_an_unreachable_goal_says_so_in_one_line(capsys):
     assert main(["--policy", "planner", "--env-kwargs", "goal=[5,0,0]", "--no-picture", "--backend", "kinematic"]) == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     assert "planner: unreachable, no collision-free pose puts the end effector at the goal" in line
+
+
+def test_a_model_trained_with_neighbour_messages_runs_with_its_cards_env_kwargs(tmp_path):
+    stable_baselines3 = pytest.importorskip("stable_baselines3")
+    from mdc_env.vector import make_vec_env
+
+    # neighbour_hops=2 on six modules: 54 entries per module, also the size of the arm's global state.
+    venv = make_vec_env(num_arms=1, scenario="random_reach", neighbour_hops=2)
+    path = tmp_path / "messages.zip"
+    stable_baselines3.PPO("MlpPolicy", venv, n_steps=8, batch_size=48, device="cpu").save(path)
+    out = tmp_path / "run.json"
+    common = ["--policy", str(path), "--backend", "kinematic", "--max-cycles", "3", "--no-picture", "--json", str(out)]
+    with pytest.raises(SystemExit):  # without the card the env gives 18 entries: a one-line refusal
+        main(common)
+    path.with_suffix(".json").write_text(json.dumps({"env_kwargs": {"neighbour_hops": 2}}))
+    assert main(common) == 0
+    assert json.loads(out.read_text())["meta"]["env_kwargs"] == {
+        "neighbour_hops": 2,
+        "backend": "kinematic",
+        "max_cycles": 3,
+    }
