@@ -67,3 +67,15 @@ def test_dagger_rounds_add_student_episodes_labelled_by_the_teacher(tmp_path):
     record = json.loads(out.with_suffix(".json").read_text())
     assert len(record["dagger_rounds"]) == 1 and record["dagger_rounds"][0]["episodes"] == 2
     assert record["samples"] > 2 * 6  # the first data plus the student's episodes
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--episodes", "2"], "--episodes must be at least 3"),
+        (["--dagger-rounds", "1", "--dagger-episodes", "2"], "--dagger-episodes must be at least 3"),
+    ],
+)
+def test_fewer_episodes_than_the_mixtures_scenarios_are_refused_before_collecting(tmp_path, extra, message):
+    with pytest.raises(SystemExit, match=message):
+        imitation.main(["--scenario", "blocking_bars", "--out", str(tmp_path / "x"), *extra])

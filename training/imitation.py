@@ -231,6 +231,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides["env_kwargs"] = train_mod.parse_assignments(args.env_kwargs)
     params = train_mod.load_hyperparams(args.hyperparams, args.scenario, overrides)
     mixture = _mixture(args.scenario, params)
+    for name in ("episodes", "dagger_episodes") if args.dagger_rounds else ("episodes",):
+        if getattr(args, name) < len(mixture):
+            raise SystemExit(
+                f"training.imitation: --{name.replace('_', '-')} must be at least {len(mixture)}, "
+                f"one episode for each scenario of the mixture {sorted(mixture)}"
+            )
     gamma = float(params.get("gamma", 0.99))
     penalty = float(params.get("step_penalty", 0.0))
     started = time.perf_counter()
