@@ -11,12 +11,16 @@
 # per control step, training only). Everything else is a stable_baselines3.PPO argument.
 #
 # The default block is the configuration chosen on random_reach by the runs listed in
-# docs/training.md ("How the shipped policy was chosen"), evaluated on seeds 1000000..1000049.
+# docs/training.md ("How the shipped policy was chosen"), evaluated on seeds 1000000..1000049,
+# made faster since (python -m benchmarks.training_speed): 256 arms x 32 steps per rollout
+# instead of 128 x 64 (the same 49 152 module-samples) and 3 epochs instead of 8. The shipped
+# models were trained with the earlier block: add --params n_arms=128 n_steps=64 n_epochs=8
+# to their commands to reproduce them.
 default:
   policy: MlpPolicy
   n_timesteps: 8.0e+6
   vec: batched
-  n_arms: 128
+  n_arms: 256
   n_workers: 0
   features: error
   env_kwargs: {}
@@ -25,9 +29,9 @@ default:
   eval_episodes: 50
   eval_seed: 1000000
   save_freq: 2000000
-  n_steps: 64
+  n_steps: 32
   batch_size: 8192
-  n_epochs: 8
+  n_epochs: 3
   gamma: 0.95
   gae_lambda: 0.95
   learning_rate: 3.0e-4
@@ -49,3 +53,22 @@ random_obstacles:
 
 paper_two_bars:
   n_timesteps: 2.0e+7
+
+# Obstacle avoidance: a shared local policy warm-started from the chain avoider (python -m
+# training.imitation --scenario blocking_bars), then PPO on a scenario mixture. Bounded contact
+# terms instead of the per-pair collision count; neighbour messages reaching the base of a
+# 6-module arm (neighbour_hops 5: the chain avoider's information); evaluated on kinematic arms
+# during training (the report evaluates on PyBullet). Messages ablation: --env-kwargs neighbour_hops=0.
+blocking_bars:
+  n_timesteps: 1.2e+7
+  step_penalty: 0.02
+  learning_rate: 1.0e-4
+  env_kwargs:
+    neighbour_hops: 5
+    reward_weights: {collision: 0.0, contact_event: 2.0, contact_time: 5.0, clearance: 2.0}
+  eval_env_kwargs: {backend: kinematic}
+  eval_freq: 2000000
+  eval_episodes: 50
+  mdc_kwargs: {avoidance: chain}
+  curriculum:
+    - {scenarios: {random_reach: 0.25, random_obstacles: 0.25, blocking_bars: 0.5}}
