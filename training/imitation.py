@@ -39,6 +39,7 @@ import json
 import shlex
 import sys
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -245,7 +246,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     collect_s = time.perf_counter() - started
     small = {**params, "n_arms": 1, "curriculum": None}
     venv = train_mod.build_env("shared", args.scenario, small)
-    model = train_mod.make_model("ppo", venv, {k: v for k, v in params.items() if k != "init_from"}, args.seed)
+    with warnings.catch_warnings():
+        # The model only holds the policy here: its rollout buffer (one arm) is never filled.
+        warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
+        model = train_mod.make_model("ppo", venv, {k: v for k, v in params.items() if k != "init_from"}, args.seed)
     if model.observation_space.shape[0] != data.observations.shape[1]:
         raise SystemExit("training.imitation: the teacher's observations do not match the policy's")
     fit = clone(model, data, args.epochs, args.batch_size, args.learning_rate, args.seed)
