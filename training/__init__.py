@@ -6,6 +6,12 @@
 * :mod:`training.features`: the local error-direction and log-distance features.
 * :mod:`training.evaluation`, :mod:`training.callbacks`: seeded evaluation against MDC during training.
 * :mod:`training.train`: the ``mdc-train`` command line.
+* :mod:`training.curriculum`, :mod:`training.sweep`, :mod:`training.wrappers`: scenario mixtures and
+  curricula, seed sweeps, the step penalty.
+* :mod:`training.imitation`: a warm start cloned from an MDC teacher (behaviour cloning, DAgger rounds).
+* :mod:`training.ship`, :mod:`training.report`, :mod:`training.statistics`: shipping models and seed
+  groups, the comparison report, its rliable statistics (IQM, bootstrap intervals, profiles).
+* :mod:`training.avoidance_study`: the obstacle-avoidance study as one resumable command.
 
 Names are imported lazily so that ``import training.arms`` (in every worker) does not import torch.
 """
