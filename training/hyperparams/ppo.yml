@@ -59,13 +59,16 @@ paper_two_bars:
 # terms instead of the per-pair collision count; neighbour messages reaching the base of a
 # 6-module arm (neighbour_hops 5: the chain avoider's information); evaluated on kinematic arms
 # during training (the report evaluates on PyBullet). Messages ablation: --env-kwargs neighbour_hops=0.
+# Contact weights and learning rate from 4M-sample runs from the same warm start (seed 0, 50
+# evaluation episodes, success without contact 0.50 at the start): weights 2/5/2 at lr 1e-4 fell to
+# 0.24, terminate_on_contact to 0.30, 10/20/2 reached 0.54-0.70, 20/50/5 at lr 3e-5 0.68-0.74.
 blocking_bars:
   n_timesteps: 1.2e+7
   step_penalty: 0.02
-  learning_rate: 1.0e-4
+  learning_rate: 3.0e-5
   env_kwargs:
     neighbour_hops: 5
-    reward_weights: {collision: 0.0, contact_event: 2.0, contact_time: 5.0, clearance: 2.0}
+    reward_weights: {collision: 0.0, contact_event: 20.0, contact_time: 50.0, clearance: 5.0}
   eval_env_kwargs: {backend: kinematic}
   eval_freq: 2000000
   eval_episodes: 50
