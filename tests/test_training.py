@@ -6,6 +6,7 @@ import csv
 import json
 import shutil
 import sys
+import zipfile
 
 import numpy as np
 import pytest
@@ -263,7 +264,13 @@ def test_ship_copies_the_model_with_a_card_read_from_the_run(tmp_path):
     run = tmp_path / "ppo" / "random_reach_1"
     model_zip, card_path = ship(run, tmp_path / "models" / "tiny", which="final")
     card = json.loads(card_path.read_text())
-    assert model_zip.read_bytes() == (run / "final_model.zip").read_bytes()
+    shipped, trained = PPO.load(model_zip, device="cpu"), PPO.load(run / "final_model.zip", device="cpu")
+    obs = np.random.default_rng(0).normal(size=(8, *trained.observation_space.shape)).astype(np.float32)
+    np.testing.assert_array_equal(
+        shipped.predict(obs, deterministic=True)[0], trained.predict(obs, deterministic=True)[0]
+    )
+    with zipfile.ZipFile(model_zip) as archive:
+        assert "_last_obs" not in json.loads(archive.read("data"))  # the training slots' rollout state is dropped
     assert card["seed"] == 9 and card["timesteps"] == 768 and card["timesteps_unit"] == "module-samples"
     assert card["commands"] == (run / "command.txt").read_text().splitlines()
     assert card["wall_seconds"] > 0

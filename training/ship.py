@@ -25,7 +25,6 @@ import argparse
 import csv
 import json
 import math
-import shutil
 import zipfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -51,6 +50,9 @@ GROUP_CARD = "group.json"
 POLICY_ENV_KEYS = ("neighbour_hops",)
 #: ``eval.csv`` columns summarized over a group's seeds (``success_without_contact`` is absent from older runs).
 FINAL_EVAL_KEYS = ("success_rate", "success_without_contact")
+#: Rollout state SB3 saves with a model (the last observation of every training slot: 0.9 MB for
+#: 256 arms with neighbour messages) and never needs to act or to start a new run from it.
+ROLLOUT_STATE = ("_last_obs", "_last_original_obs", "_last_episode_starts")
 
 
 def _timesteps_of(model_zip: Path) -> int:
@@ -91,6 +93,21 @@ def policy_env_kwargs(config: dict[str, Any]) -> dict[str, Any]:
     return {key: env_kwargs[key] for key in POLICY_ENV_KEYS if key in env_kwargs}
 
 
+def copy_model(source: Path, destination: Path) -> None:
+    """Copy the SB3 zip ``source`` to ``destination`` without its rollout state (:data:`ROLLOUT_STATE`).
+
+    Every other archive member is copied unchanged, so weights, optimizer state and
+    hyperparameters load exactly as from ``source``.
+    """
+    with zipfile.ZipFile(source) as archive, zipfile.ZipFile(destination, "w", zipfile.ZIP_DEFLATED) as out:
+        for member in archive.infolist():
+            payload = archive.read(member)
+            if member.filename == "data":
+                data = json.loads(payload)
+                payload = json.dumps({k: v for k, v in data.items() if k not in ROLLOUT_STATE}, indent=4).encode()
+            out.writestr(member, payload)
+
+
 def model_card(run_dir: Path, model_zip: Path) -> dict[str, Any]:
     """Everything known about how ``model_zip`` (a model of ``run_dir``) was made."""
     config = yaml.safe_load((run_dir / "config.yml").read_text())
@@ -123,7 +140,7 @@ def ship(run_dir: Path, destination: Path, which: str = "final") -> tuple[Path, 
         raise SystemExit(f"no {source}")
     destination.parent.mkdir(parents=True, exist_ok=True)
     model_zip = destination.with_suffix(".zip")
-    shutil.copyfile(source, model_zip)
+    copy_model(source, model_zip)
     card = {"model": model_zip.name, "source": str(source), **model_card(run_dir, source)}
     card_path = destination.with_suffix(".json")
     card_path.write_text(json.dumps(card, indent=2) + "\n")
@@ -193,7 +210,7 @@ def ship_group(sources: Sequence[Path], destination: Path, which: str = "final")
     written = []
     for run_dir, card, entry in zip(runs, cards, group["models"], strict=True):
         model_zip = destination / card["model"]
-        shutil.copyfile(run_dir / f"{which}_model.zip", model_zip)
+        copy_model(run_dir / f"{which}_model.zip", model_zip)
         card["seed_group"] = {
             "group": name,
             "seed": card["seed"],
