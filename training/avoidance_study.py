@@ -143,7 +143,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seeds", help="training seeds of each group (default 0-4; 0-1 with --reduced)")
     parser.add_argument("--hops", type=int, default=5, help="neighbour_hops of the group with messages")
     parser.add_argument("--jobs", type=int, default=2, help="seeds trained at once; report processes")
-    parser.add_argument("--which", choices=("final", "best"), default="best", help="model of each run shipped")
+    parser.add_argument(
+        "--which",
+        choices=("final", "best"),
+        default="final",
+        help="model of each run shipped (best can be the warm start itself: it is evaluated at timestep 0)",
+    )
     parser.add_argument("--models", type=Path, help="where the groups are shipped (default <out>/models)")
     parser.add_argument("--report-out", type=Path, help="report folder (default <out>/report)")
     parser.add_argument("--skip-report", action="store_true", help="stop after shipping the groups")
