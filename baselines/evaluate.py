@@ -55,6 +55,7 @@ import numpy as np
 
 from baselines.mdc import AVOIDANCE_MODES, MDCConfig, MDCController
 from baselines.plotting import (
+    DEFAULT_VIDEO_SIZE,
     Trajectory,
     plot_angles,
     plot_end_effector,
@@ -62,7 +63,7 @@ from baselines.plotting import (
     plot_proximity,
     plot_summary,
     sensor_distances,
-    write_video,
+    write_trajectory_video,
 )
 from baselines.reference import DLSController, RandomPolicy, ZeroPolicy
 from mdc_env.arguments import MODULE_FIELDS as MODULE_FIELDS
@@ -92,6 +93,8 @@ POLICY_NAMES = ("mdc", "random", "zero", "dls", "planner")
 
 #: Seconds the planner may search per episode unless ``--planner-time-budget`` says otherwise.
 DEFAULT_PLANNER_TIME_BUDGET_S = 5.0
+#: Smallest and largest video frame side (pixels) ``--size`` accepts: below, the text is unreadable.
+MIN_FRAME_SIDE, MAX_FRAME_SIDE = 64, 4096
 
 
 # -- policies ------------------------------------------------------------------------------------
@@ -770,17 +773,23 @@ def write_figures(traj: Trajectory, directory: str | Path, stem: str) -> list[Pa
 
 
 def record_video(
-    policy: Any, scenario: str, seed: int, path: str | Path, frame_every: int = 1, env_kwargs: Mapping | None = None
+    policy: Any,
+    scenario: str,
+    seed: int,
+    path: str | Path,
+    frame_every: int = 1,
+    env_kwargs: Mapping | None = None,
+    size: tuple[int, int] = DEFAULT_VIDEO_SIZE,
 ) -> tuple[Path, int]:
-    """Run one episode with ``render_mode="rgb_array"`` and write its frames in real time; returns the path and count."""
-    env = make_env(scenario, env_kwargs, render_mode="rgb_array")
-    frames: list[np.ndarray] = []
+    """Run one recorded episode and write it as a video of ``size`` (width, height) pixels playing in
+    real time (:func:`baselines.plotting.write_trajectory_video`); returns the path and the frame count."""
+    env = make_env(scenario, env_kwargs)
     try:
-        run_episode(env, policy, seed, frames=frames, frame_every=frame_every)
+        result = run_episode(env, policy, seed, record=True)
     finally:
         env.close()
-    fps = 1.0 / (env.control_dt * frame_every)  # one frame per kept step: real time at any control rate
-    return write_video(frames, path, fps=fps), len(frames)
+    assert result.trajectory is not None
+    return write_trajectory_video(result.trajectory, path, frame_every, size)
 
 
 # -- command line ----------------------------------------------------------------------------------
@@ -881,10 +890,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--picture", type=Path, help="summary picture path (default: <policy>_<scenario>.png)")
     parser.add_argument("--no-picture", action="store_true", help="write no picture for a single-episode run")
     parser.add_argument("--video", type=Path, help="GIF (or MP4 with imageio-ffmpeg) of the first episode")
+    parser.add_argument(
+        "--size",
+        type=parse_size,
+        metavar="WxH",
+        help=f"video frame size in pixels, {MIN_FRAME_SIDE} to {MAX_FRAME_SIDE} a side "
+        f"(default {DEFAULT_VIDEO_SIZE[0]}x{DEFAULT_VIDEO_SIZE[1]})",
+    )
     parser.add_argument("--frame-every", type=int, default=1, help="keep every k-th frame in the video")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     _add_mdc_options(parser)
     return parser
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` → ``(640, 480)``: a video frame's width and height in pixels (``argparse`` type)."""
+    width, sep, height = text.strip().lower().partition("x")
+    if not (sep and width.isdigit() and height.isdigit()):
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels such as 640x480, got {text!r}")
+    size = (int(width), int(height))
+    if not all(MIN_FRAME_SIDE <= side <= MAX_FRAME_SIDE for side in size):
+        raise argparse.ArgumentTypeError(
+            f"each side must be {MIN_FRAME_SIDE} to {MAX_FRAME_SIDE} pixels, got {size[0]}x{size[1]}"
+        )
+    return size
 
 
 def _check_counts(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -898,6 +927,8 @@ def _check_counts(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
         parser.error(f"--planner-time-budget must be a positive time in seconds, got {budget}")
     if budget is not None and args.policy != "planner":
         parser.error(f"--planner-time-budget does nothing with --policy {args.policy}")
+    if args.size is not None and args.video is None:
+        parser.error("--size sets the video frame size; it does nothing without --video")
 
 
 def _seeds(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[int]:
@@ -1057,18 +1088,22 @@ def _abandon(
     raise SystemExit(code)
 
 
+def _wants_picture(args: argparse.Namespace, episodes: int) -> bool:
+    """Whether the run writes figures or the summary picture (by default for a single episode)."""
+    return args.plots is not None or args.picture is not None or (episodes == 1 and not args.no_picture)
+
+
 def _run(
     args: argparse.Namespace, env: ModularArmEnv, policy: Any, label: str, seeds: list[int], meta: Mapping[str, Any]
 ) -> list[EpisodeResult]:
     """Every episode, or a recorded incomplete run and a non-zero exit if one raises or the user interrupts."""
-    want_picture = args.plots is not None or (len(seeds) == 1 and not args.no_picture) or args.picture
     results: list[EpisodeResult] = []
     episodes = iter_episodes(
         env,
         policy,
         seeds,
         label=label,
-        record_first=bool(want_picture),
+        record_first=_wants_picture(args, len(seeds)) or args.video is not None,
         progress=not args.no_progress and len(seeds) > 1,
     )
     try:
@@ -1151,17 +1186,18 @@ def evaluate_command(argv: Sequence[str] | None = None, out: Callable[[str], Non
         out(f"wrote {write_json(args.json, meta, results)}")
     if args.csv is not None:
         out(f"wrote {write_csv(args.csv, results)}")
-    _write_pictures(args, policy, results[0].trajectory, out)
-    if args.video is not None:
-        path, count = record_video(policy, args.scenario, seeds[0], args.video, args.frame_every, env_kwargs)
-        out(f"wrote {path} ({count} frames)")
+    traj = results[0].trajectory
+    if traj is not None and _wants_picture(args, len(results)):
+        _write_pictures(args, policy, traj, out)
+    if traj is not None and args.video is not None:
+        size = DEFAULT_VIDEO_SIZE if args.size is None else args.size
+        path, count = write_trajectory_video(traj, args.video, args.frame_every, size)
+        out(f"wrote {path} ({count} frames, {size[0]}x{size[1]})")
     return results
 
 
-def _write_pictures(args: argparse.Namespace, policy: Any, traj: Trajectory | None, out: Callable[[str], None]) -> None:
+def _write_pictures(args: argparse.Namespace, policy: Any, traj: Trajectory, out: Callable[[str], None]) -> None:
     """The first episode's figures (``--plots``) and summary picture (``--picture``, or by default for one episode)."""
-    if traj is None:
-        return
     stem = f"{args.policy if args.policy in POLICY_NAMES else policy.name}_{args.scenario}"
     if args.plots is not None:
         for path in write_figures(traj, args.plots, stem):

@@ -2,11 +2,15 @@
 
 Every function takes a :class:`Trajectory` recorded by :func:`baselines.evaluate.run_episode`
 and writes one file. Lengths are drawn in millimetres and angles in degrees, as in the paper.
+Video frames (:class:`VideoFrames`) are drawn from the trajectory too, so they look the same
+on every physics backend and show what the env's own ``rgb_array`` pictures do not: the goal,
+the sensor shells of modules whose proximity sensor fires, the time and the distance to goal.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import itertools
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +20,11 @@ matplotlib.use("Agg")  # headless: never needs a display
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+from mpl_toolkits.mplot3d import proj3d  # noqa: E402
 
 from mdc_env.arm import ArmSpec  # noqa: E402
 from mdc_env.core import ArmConstants, BatchObstacles, geometry  # noqa: E402
@@ -23,16 +32,28 @@ from mdc_env.kinematics import forward_kinematics  # noqa: E402
 from mdc_env.obstacles import Bar, Obstacle  # noqa: E402
 
 __all__ = [
+    "DEFAULT_VIDEO_SIZE",
     "Trajectory",
+    "VideoFrames",
     "arm_points",
     "plot_angles",
     "plot_end_effector",
     "plot_path",
     "plot_proximity",
     "plot_summary",
+    "scene_limits",
     "sensor_distances",
+    "write_trajectory_video",
     "write_video",
 ]
+
+#: Video frame size (width, height) in pixels unless asked otherwise.
+DEFAULT_VIDEO_SIZE = (640, 480)
+_MM = 1000.0
+_OBSTACLE_COLOUR = "royalblue"
+_GOAL_COLOUR = "green"
+_ARM_COLOUR = (0.85, 0.55, 0.15)  # the PyBullet backend's arm colour
+_FIRING_COLOUR = "red"
 
 
 @dataclass
@@ -83,35 +104,63 @@ def _snapshot_indices(end_effector: np.ndarray, snapshots: int) -> np.ndarray:
     return np.unique(np.concatenate([indices, [len(arc) - 1]]))
 
 
+def _draw_obstacles(ax, obstacles: Sequence[Obstacle]) -> None:
+    """Bars as thick segments and spheres as discs, one legend entry per kind."""
+    labelled: set[str] = set()
+    for ob in obstacles:
+        kind = "obstacle bar" if isinstance(ob, Bar) else "obstacle sphere"
+        label = None if kind in labelled else kind
+        labelled.add(kind)
+        if isinstance(ob, Bar):
+            seg = np.array([ob.start, ob.end]) * _MM
+            ax.plot(*seg.T, color=_OBSTACLE_COLOUR, linewidth=4, alpha=0.7, label=label)
+        else:
+            size = (ob.radius * _MM) ** 2 / 4
+            ax.scatter(*(np.array(ob.center) * _MM), color=_OBSTACLE_COLOUR, s=size, alpha=0.7, label=label)
+
+
 def _draw_path(ax, traj: Trajectory, snapshots: int) -> None:
-    mm = 1000.0
     indices = _snapshot_indices(traj.end_effector, snapshots)
-    points = arm_points(traj.arm, traj.angles[indices]) * mm
+    points = arm_points(traj.arm, traj.angles[indices]) * _MM
     shades = plt.cm.viridis(np.linspace(0.0, 0.9, len(indices)))
     for k, (arm_pose, colour) in enumerate(zip(points, shades, strict=False)):
         label = f"arm at t = {traj.times[indices[k]]:.1f} s" if k in (0, len(indices) - 1) else None
         ax.plot(*arm_pose.T, "-o", color=colour, markersize=2.5, linewidth=1.5, alpha=0.8, label=label)
-    ee = traj.end_effector * mm
+    ee = traj.end_effector * _MM
     ax.plot(*ee.T, color="crimson", linewidth=1.2, label="end-effector path")
-    ax.scatter(*(traj.goal * mm), color="green", marker="*", s=120, label="goal", depthshade=False)
-    for ob in traj.obstacles:
-        if isinstance(ob, Bar):
-            seg = np.array([ob.start, ob.end]) * mm
-            ax.plot(*seg.T, color="royalblue", linewidth=4, alpha=0.7)
-        else:
-            ax.scatter(*(np.array(ob.center) * mm), color="royalblue", s=(ob.radius * mm) ** 2 / 4, alpha=0.7)
+    ax.scatter(*(traj.goal * _MM), color=_GOAL_COLOUR, marker="*", s=120, label="goal", depthshade=False)
+    _draw_obstacles(ax, traj.obstacles)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
-    _equal_axes(ax, np.concatenate([points.reshape(-1, 3), ee, traj.goal[None] * mm]))
+    _equal_axes(ax, scene_limits(traj, points.reshape(-1, 3) / _MM))
     ax.legend(loc="upper left", fontsize=7)
 
 
-def _equal_axes(ax, points: np.ndarray) -> None:
+def _obstacle_corners(obstacle: Obstacle) -> np.ndarray:
+    """``(2, 3)`` m: the lower and upper corners of the box around an obstacle, its radius included."""
+    ends = np.array([obstacle.start, obstacle.end])
+    return np.array([ends.min(axis=0) - obstacle.radius, ends.max(axis=0) + obstacle.radius])
+
+
+def scene_limits(traj: Trajectory, arm_points_m: np.ndarray | None = None) -> np.ndarray:
+    """``(3, 2)`` mm: x, y and z limits of equal span around the arm, the end-effector path, the goal
+    and every obstacle (so no obstacle is cut off). ``arm_points_m`` ``(K, 3)`` world m: the arm
+    points to keep in view (default every joint of every sample)."""
+    if arm_points_m is None:
+        arm_points_m = arm_points(traj.arm, traj.angles).reshape(-1, 3)
+    parts = [np.asarray(arm_points_m, dtype=float), traj.end_effector, traj.goal[None]]
+    parts += [_obstacle_corners(ob) for ob in traj.obstacles]
+    points = np.concatenate(parts) * _MM
     centre = (points.max(axis=0) + points.min(axis=0)) / 2
     half = max(float(np.max(points.max(axis=0) - points.min(axis=0))) / 2, 50.0)
-    for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre, strict=False):
-        setter(c - half, c + half)
+    return np.stack([centre - half, centre + half], axis=1)
+
+
+def _equal_axes(ax, limits: np.ndarray) -> None:
+    for setter, (low, high) in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), limits, strict=True):
+        setter(low, high)
+    ax.set_box_aspect((1.0, 1.0, 1.0))  # a millimetre is as long on every axis
 
 
 def _draw_angles(axes: Sequence, traj: Trajectory) -> None:
@@ -274,22 +323,193 @@ def plot_proximity(traj: Trajectory, path: str | Path) -> Path:
     return _save(fig, path)
 
 
-def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: float = 10.0) -> Path:
-    """Write ``rgb_array`` frames as a GIF (or MP4 when the imageio-ffmpeg plugin is installed)."""
-    import imageio.v2 as imageio
+def _capsule_mesh(start: np.ndarray, end: np.ndarray, radius: float, around: int = 16, rows: int = 5):
+    """X, Y, Z grids of a capsule's surface: ``radius`` around the segment ``start``→``end`` (same units)."""
+    axis = end - start
+    length = float(np.linalg.norm(axis))
+    u = axis / length if length > 0 else np.array([0.0, 0.0, 1.0])
+    helper = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    v = np.cross(u, helper)
+    v /= np.linalg.norm(v)
+    w = np.cross(u, v)
+    theta = np.linspace(0.0, 2.0 * np.pi, around)
+    # Polar angle from the start's pole to the equator, then from the end's equator to its pole.
+    phi = np.concatenate([np.linspace(np.pi, np.pi / 2, rows), np.linspace(np.pi / 2, 0.0, rows)])
+    along = radius * np.cos(phi) + np.where(np.arange(2 * rows) < rows, 0.0, length)
+    ring = radius * np.sin(phi)
+    circle = np.cos(theta)[:, None] * v + np.sin(theta)[:, None] * w  # (around, 3)
+    points = start + along[:, None, None] * u + ring[:, None, None] * circle[None]
+    return points[..., 0], points[..., 1], points[..., 2]
 
-    if not frames:
+
+def _sample_step(times: np.ndarray) -> float:
+    """The control period (s) of a recorded episode, from its sample times (0.1 s if there is one sample)."""
+    steps = np.diff(np.asarray(times, dtype=float))
+    return float(np.median(steps)) if steps.size and np.median(steps) > 0 else 0.1
+
+
+class VideoFrames:
+    """Pictures of a recorded episode, one per sample, ``size`` = (width, height) pixels.
+
+    Each shows the arm (joints as dots), the end-effector path so far, the goal (a green star
+    drawn over everything), the obstacles, and, for every module whose proximity sensor fires,
+    its link in red inside a translucent red shell of the sensor's range; a caption gives the
+    time (s), the distance to goal (mm) and the firing modules. The view is fixed for the whole
+    episode (:func:`scene_limits`), so motion reads as motion.
+    """
+
+    def __init__(self, traj: Trajectory, size: tuple[int, int] = DEFAULT_VIDEO_SIZE) -> None:
+        width, height = size
+        if width < 1 or height < 1:
+            raise ValueError(f"frame size must be at least 1 x 1 pixels, got {width} x {height}")
+        self.traj = traj
+        self.size = (int(width), int(height))
+        self._joints = arm_points(traj.arm, traj.angles) * _MM  # (T+1, N+1, 3)
+        self._firing = _firing(traj)
+        self._ranges = traj.arm.column("sensor_range") * _MM
+        self._distance = np.linalg.norm(traj.goal[None] - traj.end_effector, axis=1) * _MM
+        self._build_figure()
+
+    def __len__(self) -> int:
+        return len(self.traj.times)
+
+    def _build_figure(self) -> None:
+        width, height = self.size
+        dpi = 100.0
+        self._fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
+        FigureCanvasAgg(self._fig)
+        font = max(5.0, 8.0 * min(width / 640.0, height / 480.0))
+        ax = self._fig.add_axes((0.0, 0.0, 1.0, 0.88), projection="3d")
+        _equal_axes(ax, scene_limits(self.traj))
+        for setter, name in zip((ax.set_xlabel, ax.set_ylabel, ax.set_zlabel), "xyz", strict=True):
+            setter(f"{name} (mm)", fontsize=font, labelpad=-2)
+        ax.tick_params(labelsize=font * 0.8, pad=0)
+        _draw_obstacles(ax, self.traj.obstacles)
+        # What changes from frame to frame is animated: drawn over a saved background, in this order.
+        (self._path,) = ax.plot([], [], [], color="0.45", linewidth=1.0, animated=True)
+        (self._arm,) = ax.plot([], [], [], "-o", color=_ARM_COLOUR, linewidth=3, markersize=3, animated=True)
+        (self._sensing,) = ax.plot([], [], [], color=_FIRING_COLOUR, linewidth=4, animated=True)
+        goal = self.traj.goal * _MM
+        (self._goal,) = ax.plot(*goal[:, None], "*", color=_GOAL_COLOUR, markersize=font * 2, animated=True)
+        handles = [
+            Line2D([], [], color=_ARM_COLOUR, linewidth=3, marker="o", markersize=3, label="arm"),
+            Line2D([], [], color="0.45", label="end-effector path"),
+            Line2D([], [], color=_GOAL_COLOUR, marker="*", linestyle="none", markersize=8, label="goal"),
+            Patch(facecolor=_FIRING_COLOUR, alpha=0.4, label="sensor firing (range shell)"),
+        ]
+        handles += ax.get_legend_handles_labels()[0]  # the obstacles
+        ax.legend(handles=handles, loc="upper right", fontsize=font * 0.85, framealpha=0.8)
+        self._fig.text(0.01, 0.98, self.traj.title, fontsize=font, va="top")
+        self._caption = self._fig.text(0.01, 0.93, "", fontsize=font * 1.1, va="top", family="monospace")
+        self._caption.set_animated(True)
+        self._ax = ax
+        # Axes, grid, ticks, obstacles and legend are drawn once: a frame costs a few artists.
+        self._fig.canvas.draw()
+        self._background = self._fig.canvas.copy_from_bbox(self._fig.bbox)
+
+    def firing_modules(self, k: int) -> list[int]:
+        """0-based indices of the modules whose sensor fires at sample ``k``."""
+        if self._firing is None:
+            return []
+        return [int(i) for i in np.flatnonzero(self._firing[k])]
+
+    def caption(self, k: int) -> str:
+        """The text of frame ``k``: time, distance to goal and the firing sensors."""
+        firing = self.firing_modules(k)
+        sensing = ", ".join(f"module_{i}" for i in firing) if firing else "none"
+        return f"t = {self.traj.times[k]:5.1f} s   distance to goal {self._distance[k]:6.1f} mm   sensing: {sensing}"
+
+    def draw(self, k: int) -> np.ndarray:
+        """Frame ``k`` as an ``(height, width, 3)`` uint8 array."""
+        joints = self._joints[k]
+        self._arm.set_data_3d(*joints.T)
+        self._path.set_data_3d(*(self.traj.end_effector[: k + 1] * _MM).T)
+        self._fig.canvas.restore_region(self._background)
+        segments: list[np.ndarray] = []
+        for i in self.firing_modules(k):
+            link = joints[i : i + 2]
+            self._draw_shell(link, float(self._ranges[i]))
+            segments += [link, np.full((1, 3), np.nan)]  # NaN rows break the line between links
+        self._sensing.set_data_3d(*(np.concatenate(segments) if segments else np.empty((0, 3))).T)
+        self._caption.set_text(self.caption(k))
+        for artist in (self._path, self._arm, self._sensing, self._goal):  # the goal over everything
+            self._ax.draw_artist(artist)
+        self._fig.draw_artist(self._caption)
+        return self._pixels()
+
+    def _draw_shell(self, link: np.ndarray, radius: float) -> None:
+        """A translucent capsule of ``radius`` (mm) around ``link`` ``(2, 3)`` mm, drawn now and removed."""
+        mesh = _capsule_mesh(link[0], link[1], radius)
+        shell = self._ax.plot_surface(*mesh, color=_FIRING_COLOUR, alpha=0.18, linewidth=0, shade=False, animated=True)
+        shell.do_3d_projection()  # Axes3D.draw would; draw_artist does not
+        self._ax.draw_artist(shell)
+        shell.remove()
+
+    def _pixels(self) -> np.ndarray:
+        """The canvas as exactly ``size`` pixels (Agg may round the figure size by one pixel)."""
+        width, height = self.size
+        rgba = np.asarray(self._fig.canvas.buffer_rgba())[:height, :width, :3]
+        frame = np.full((height, width, 3), 255, dtype=np.uint8)
+        frame[: rgba.shape[0], : rgba.shape[1]] = rgba
+        return frame
+
+    def pixel(self, point: np.ndarray) -> tuple[float, float]:
+        """Column and row (from the top left) at which a world point (m) appears in the frames."""
+        x, y, _ = proj3d.proj_transform(*(np.asarray(point, dtype=float) * _MM), self._ax.get_proj())
+        column, up = self._ax.transData.transform((x, y))
+        return float(column), float(self._fig.bbox.height - up)
+
+    def close(self) -> None:
+        self._fig.clear()
+
+
+def write_trajectory_video(
+    traj: Trajectory, path: str | Path, every: int = 1, size: tuple[int, int] = DEFAULT_VIDEO_SIZE
+) -> tuple[Path, int]:
+    """Write every ``every``-th sample of ``traj`` as a :class:`VideoFrames` video playing in real time;
+    returns the path and the number of frames."""
+    frames = VideoFrames(traj, size)
+    indices = range(0, len(frames), every)
+    try:
+        written = write_video((frames.draw(k) for k in indices), path, fps=1.0 / (_sample_step(traj.times) * every))
+    finally:
+        frames.close()
+    return written, len(indices)
+
+
+def write_video(frames: Iterable[np.ndarray], path: str | Path, fps: float = 10.0) -> Path:
+    """Write ``(height, width, 3)`` uint8 frames as a GIF (or MP4 when the imageio-ffmpeg plugin is
+    installed), one at a time: ``frames`` may be a generator."""
+    frames = iter(frames)
+    first = next(frames, None)
+    if first is None:
         raise ValueError("no frames to write")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".gif":
-        # imageio's pillow GIF writer takes the frame duration in milliseconds.
-        imageio.mimsave(path, [np.asarray(f, dtype=np.uint8) for f in frames], duration=1000.0 / fps, loop=0)
+        _write_gif(path, first, frames, fps)
         return path
+    import imageio.v2 as imageio
+
     try:
-        imageio.mimsave(path, [np.asarray(f, dtype=np.uint8) for f in frames], fps=fps)
+        with imageio.get_writer(path, fps=fps) as writer:
+            for frame in itertools.chain([first], frames):
+                writer.append_data(np.asarray(frame, dtype=np.uint8))
     except (ImportError, ValueError, RuntimeError) as err:
         raise RuntimeError(
             f"cannot write {path.suffix} video ({err}); use a .gif path or pip install imageio-ffmpeg"
         ) from err
     return path
+
+
+def _write_gif(path: Path, first: np.ndarray, rest: Iterable[np.ndarray], fps: float) -> None:
+    from PIL import Image
+
+    def paletted(frame: np.ndarray) -> Image.Image:
+        # Octree quantization: a sixth of the time of Pillow's default median cut, alike to the eye.
+        picture = Image.fromarray(np.asarray(frame, dtype=np.uint8))
+        return picture.quantize(method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+
+    head = paletted(first)
+    # Pillow takes the frame duration in milliseconds.
+    head.save(path, save_all=True, append_images=map(paletted, rest), duration=1000.0 / fps, loop=0)

@@ -120,9 +120,30 @@ def test_cli_plots_and_video_are_written_headless(tmp_path):
         assert path.stat().st_size > 20_000
         assert iio.improps(path).shape[0] >= 400  # height in pixels
     props = iio.improps(video)
-    assert props.shape == (results[0].steps + 1, 240, 320, 3)  # reset frame + one per step
+    assert props.shape == (results[0].steps + 1, 480, 640, 3)  # reset frame + one per step, default size
     frames = iio.imread(video)
     assert frames[0].std() > 1.0  # not a blank picture
+
+
+def test_cli_size_sets_the_video_frame_size(tmp_path):
+    import imageio.v3 as iio
+
+    video = tmp_path / "run.gif"
+    args = ["--max-cycles", "3", "--no-picture", "--video", str(video), "--size", "200x150", "--frame-every", "2"]
+    lines = []
+    evaluate_command(args, out=lines.append)
+    assert iio.improps(video).shape == (2, 150, 200, 3)  # samples 0 and 2 of 4
+    assert f"wrote {video} (2 frames, 200x150)" in lines
+    assert not list(tmp_path.glob("*.png"))
+
+
+@pytest.mark.parametrize("size", ["0x10", "abc", "640", "640x", "x480", "63x480", "640x5000", "-640x480", "6.4x4.8"])
+def test_cli_refuses_a_bad_video_size_naming_size(capsys, tmp_path, size):
+    _usage_error(capsys, ["--video", str(tmp_path / "v.gif"), "--size", size], "--size")
+
+
+def test_cli_refuses_size_without_video(capsys):
+    _usage_error(capsys, ["--size", "200x150"], "--size", "--video")
 
 
 class _BoxEnv(gym.Env):
