@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.cli import HelpFormatter
 from baselines.mdc import AVOIDANCE_MODES, MDCConfig, MDCController
 from baselines.plotting import (
     DEFAULT_VIDEO_SIZE,
@@ -806,13 +807,33 @@ _MDC_OPTIONS = (
 def _add_mdc_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("MDC options (--policy mdc only)")
     defaults = MDCConfig()
-    group.add_argument("--avoidance", choices=AVOIDANCE_MODES, help=f"default {defaults.avoidance}")
-    group.add_argument("--broadcast", action="store_true", default=None, help="relay avoidance to base-side modules")
     group.add_argument(
-        "--broadcast-depth", type=int, help=f"hops a request travels (default {defaults.broadcast_depth})"
+        "--avoidance",
+        choices=AVOIDANCE_MODES,
+        help="how a module whose proximity sensor fires steers away: off, literal (the paper's eq. 10), "
+        f"repel or chain; see docs/baselines.md (default: {defaults.avoidance})",
     )
-    group.add_argument("--tau-ee", type=float, help=f"end-effector τ in s (default {defaults.tau_end_effector})")
-    group.add_argument("--tau-growth", type=float, help=f"τ factor per hop to the base (default {defaults.tau_growth})")
+    group.add_argument(
+        "--broadcast", action="store_true", default=None, help="relay avoidance requests to base-side modules"
+    )
+    group.add_argument(
+        "--broadcast-depth",
+        type=int,
+        metavar="HOPS",
+        help=f"hops a request travels (--broadcast; default: {defaults.broadcast_depth})",
+    )
+    group.add_argument(
+        "--tau-ee",
+        type=float,
+        metavar="SECONDS",
+        help=f"end-effector module's time constant τ (default: {defaults.tau_end_effector})",
+    )
+    group.add_argument(
+        "--tau-growth",
+        type=float,
+        metavar="FACTOR",
+        help=f"τ factor per hop towards the base (default: {defaults.tau_growth})",
+    )
 
 
 def _mdc_config(parser: argparse.ArgumentParser, args: argparse.Namespace) -> MDCConfig | None:
@@ -848,24 +869,57 @@ def mdc_label(config: MDCConfig) -> str:
     return "mdc" + (f"[{', '.join(changed)}]" if changed else "")
 
 
+#: The usage lines of ``mdc-eval``: the run command and its ``reproduce`` subcommand.
+USAGE = """%(prog)s [options]             evaluate a policy (the options below)
+       %(prog)s reproduce [options]   the paper's experiments and the benchmark (%(prog)s reproduce --help)"""
+
+DESCRIPTION = """Run a policy on a modular-arm scenario and report, per episode, success, time to goal,
+final distance and contacts, with optional JSON/CSV rows, figures and a video.
+Without arguments: MDC on paper_reach, one episode, seed 0, and the summary picture
+mdc_paper_reach.png."""
+
+EPILOG = """examples:
+  mdc-eval --policy dls --scenario blocking_bars --episodes 100 --csv dls.csv
+  mdc-eval --policy model.zip --scenario random_reach --episodes 10
+  mdc-eval --scenario blocking_bars --env-kwargs control_dt=0.05 sensor_range=0.1 --episodes 20
+  mdc-eval --scenario paper_two_bars --plots figs --video run.gif --size 800x600
+  mdc-eval reproduce --out my_results"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mdc-eval",
-        description="Evaluate a policy on a modular-arm scenario (no arguments: MDC on paper_reach). "
-        "'mdc-eval reproduce --out DIR' reproduces the paper and the benchmark.",
+        usage=USAGE,
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=HelpFormatter,
     )
-    parser.add_argument("--policy", default="mdc", help=f"one of {POLICY_NAMES} or a saved SB3 model .zip")
-    parser.add_argument("--scenario", default="paper_reach", choices=SCENARIOS)
-    parser.add_argument("--episodes", type=int, help="episodes to run (default 1, or every seed of --seeds-file)")
-    parser.add_argument("--seed", type=int, help="episode k uses reset seed seed + k (default 0)")
+    parser.add_argument(
+        "--policy", default="mdc", help=f"one of {', '.join(POLICY_NAMES)}, or the path of a saved SB3 model .zip"
+    )
+    parser.add_argument(
+        "--scenario",
+        default="paper_reach",
+        choices=SCENARIOS,
+        metavar="NAME",
+        help=f"scenario to run: {', '.join(SCENARIOS)}",
+    )
+    parser.add_argument("--episodes", type=int, help="episodes to run (default: 1, or every seed of --seeds-file)")
+    parser.add_argument(
+        "--seed", type=int, help="reset seed of the first episode; episode k uses seed + k (default: 0)"
+    )
     parser.add_argument(
         "--seeds-file",
         type=Path,
         help="run exactly these seeds: a JSON list, or a verified set with a 'verified_seeds' list "
-        "(with --episodes N, its first N)",
+        "(with --episodes N, its first N; default: the seeds of --seed)",
     )
-    parser.add_argument("--max-cycles", type=int, default=None, help="override the scenario's episode length")
-    parser.add_argument("--backend", choices=BACKENDS, help="physics backend of the env (default pybullet)")
+    parser.add_argument(
+        "--max-cycles", type=int, help="episode length in control steps (default: the scenario's episode length)"
+    )
+    parser.add_argument(
+        "--backend", choices=BACKENDS, help=f"physics backend of the env: {', '.join(BACKENDS)} (default: pybullet)"
+    )
     parser.add_argument(
         "--env-kwargs",
         action="append",
@@ -874,31 +928,55 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="env arguments, values as Python literals: control_dt=0.05, num_modules=8, physics_dt=0.005, "
         "max_cycles=..., success_tolerance=..., any module field for every module (sensor_range=0.1, "
-        "radius=0.02 …) or lengths=[0.1, 0.1, 0.3, 0.1, 0.1, 0.1] (one per module)",
+        "radius=0.02 …) or lengths=[0.1, 0.1, 0.3, 0.1, 0.1, 0.1] (one per module) (default: none, the "
+        "scenario's, plus a saved model's card)",
     )
     parser.add_argument(
-        "--torch-threads", type=int, default=1, help="torch threads for a saved SB3 model (default 1: fastest here)"
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch threads for a saved SB3 model; one is fastest for these small networks",
     )
     parser.add_argument(
         "--planner-time-budget",
         type=float,
-        help=f"seconds the planner may search per episode (--policy planner; default {DEFAULT_PLANNER_TIME_BUDGET_S})",
+        metavar="SECONDS",
+        help=f"seconds the planner may search per episode (--policy planner; default: {DEFAULT_PLANNER_TIME_BUDGET_S})",
     )
-    parser.add_argument("--json", type=Path, help="per-episode rows and the summary as JSON")
-    parser.add_argument("--csv", type=Path, help="per-episode rows as CSV")
-    parser.add_argument("--plots", "--out", dest="plots", type=Path, help="directory for the figures (first episode)")
-    parser.add_argument("--picture", type=Path, help="summary picture path (default: <policy>_<scenario>.png)")
+    parser.add_argument("--json", type=Path, help="write per-episode rows and the summary as JSON (default: none)")
+    parser.add_argument("--csv", type=Path, help="write per-episode rows as CSV (default: none)")
+    parser.add_argument(
+        "--plots",
+        "--out",
+        dest="plots",
+        type=Path,
+        metavar="DIR",
+        help="write the first episode's figures (path, angles, end effector, sensors, summary) into DIR "
+        "(default: none)",
+    )
+    parser.add_argument(
+        "--picture",
+        type=Path,
+        help="summary picture of the first episode (default: <policy>_<scenario>.png in the current directory "
+        "for a single-episode run, none otherwise)",
+    )
     parser.add_argument("--no-picture", action="store_true", help="write no picture for a single-episode run")
-    parser.add_argument("--video", type=Path, help="GIF (or MP4 with imageio-ffmpeg) of the first episode")
+    parser.add_argument(
+        "--video", type=Path, help="write a GIF (or MP4 with imageio-ffmpeg) of the first episode (default: none)"
+    )
     parser.add_argument(
         "--size",
         type=parse_size,
         metavar="WxH",
         help=f"video frame size in pixels, {MIN_FRAME_SIDE} to {MAX_FRAME_SIDE} a side "
-        f"(default {DEFAULT_VIDEO_SIZE[0]}x{DEFAULT_VIDEO_SIZE[1]})",
+        f"(default: {DEFAULT_VIDEO_SIZE[0]}x{DEFAULT_VIDEO_SIZE[1]})",
     )
-    parser.add_argument("--frame-every", type=int, default=1, help="keep every k-th frame in the video")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument(
+        "--frame-every", type=int, default=1, metavar="K", help="keep every K-th step's frame in the video"
+    )
+    parser.add_argument(
+        "--no-progress", action="store_true", help="hide the progress bar of runs of more than one episode"
+    )
     _add_mdc_options(parser)
     return parser
 

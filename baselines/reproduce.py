@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.cli import HelpFormatter
 from baselines.evaluate import (
     EpisodeResult,
     _json_ready,
@@ -45,7 +46,7 @@ from baselines.obstacle_benchmark import obstacle_section
 from baselines.plotting import plot_summary
 from baselines.reference import DLSController
 
-__all__ = ["MDC_VARIANTS", "reproduce_command"]
+__all__ = ["MDC_VARIANTS", "build_parser", "reproduce_command"]
 
 PAPER_SCENARIOS = ("paper_reach", "paper_long_third_link", "paper_link_failure", "paper_two_bars")
 
@@ -177,20 +178,33 @@ def _record(label: str, scenario: str, results: Sequence[EpisodeResult]) -> dict
     }
 
 
-def reproduce_command(argv: Sequence[str] | None = None, log=print) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(prog="mdc-eval reproduce", description=__doc__.split("\n\n")[0])
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mdc-eval reproduce",
+        description="Run the paper's experiments with MDC and the benchmark, and write their figures, videos\n"
+        "and tables (results.md, results.json) into one directory.",
+        formatter_class=HelpFormatter,
+    )
     parser.add_argument("--out", type=Path, default=Path("docs/results"), help="output directory")
-    parser.add_argument("--episodes", type=int, default=100, help="episodes per benchmark row")
+    parser.add_argument("--episodes", type=int, default=100, help="random_reach episodes per benchmark row")
     parser.add_argument("--sweep-episodes", type=int, default=20, help="random_reach episodes per τ-sweep row")
-    parser.add_argument("--seed", type=int, default=0, help="first reset seed of the benchmark")
-    parser.add_argument("--skip-benchmark", action="store_true", help="only the paper scenarios")
+    parser.add_argument("--seed", type=int, default=0, help="reset seed of the benchmark's first episode")
+    parser.add_argument("--skip-benchmark", action="store_true", help="no reaching benchmark")
     parser.add_argument("--skip-sweep", action="store_true", help="no τ sweep")
     parser.add_argument("--skip-obstacles", action="store_true", help="no obstacle benchmark")
     parser.add_argument(
-        "--obstacle-episodes", type=int, default=None, help="first N verified seeds per obstacle scenario (default all)"
+        "--obstacle-episodes",
+        type=int,
+        metavar="N",
+        help="first N verified seeds per obstacle scenario (default: all of docs/obstacles/*_verified.json)",
     )
     parser.add_argument("--jobs", type=int, default=1, help="obstacle rows evaluated in parallel processes")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    return parser
+
+
+def reproduce_command(argv: Sequence[str] | None = None, log=print) -> dict[str, Any]:
+    parser = build_parser()
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     command = "mdc-eval reproduce " + " ".join(argv or [])

@@ -56,6 +56,7 @@ from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoard
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
 import mdc_env
+from baselines.cli import HelpFormatter
 from mdc_env.arguments import env_arguments
 from training import callbacks as training_callbacks
 from training import curriculum, sweep
@@ -711,45 +712,116 @@ def _summary(
 
 
 # -- command line ---------------------------------------------------------------------------------
+#: Where options without a value of their own take it from.
+_FROM_YAML = "default: the hyperparameter file's blocks"
+
+DESCRIPTION = """Train a policy for the modular arm with stable-baselines3 and record the run in
+<log-folder>/<algo>[_<env>]/<scenario>_<n>/ (config, command, TensorBoard, checkpoints,
+evaluations against MDC, models, summary). Hyperparameters: the default block of the YAML
+file, then the scenario's block, then --params and the options below. See docs/training.md."""
+
+EPILOG = """examples:
+  mdc-train --algo ppo --scenario random_reach --timesteps 2e6 --seed 0
+  mdc-train --algo sac --env goal --scenario random_reach
+  mdc-train --resume runs/ppo/random_reach_1 --timesteps 4e6     # continue to 4M in total
+  mdc-train --seeds 0-4 --jobs 2                                 # one run per seed"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="mdc-train",
-        description="Train a policy for the modular arm with stable-baselines3 (see docs/training.md).",
+        prog="mdc-train", description=DESCRIPTION, epilog=EPILOG, formatter_class=HelpFormatter
     )
-    parser.add_argument("--algo", choices=sorted(ALGOS), default="ppo")
+    parser.add_argument("--algo", choices=sorted(ALGOS), default="ppo", help="stable-baselines3 algorithm")
     parser.add_argument(
         "--env",
         default="shared",
-        help="shared (one policy for every module, default), centralized (mdc_env/ModularArm-v0) "
+        help="shared (one policy for every module), centralized (mdc_env/ModularArm-v0) "
         "or goal (mdc_env/ModularArmGoal-v0, e.g. SAC+HER); the Gymnasium ids are accepted too",
     )
-    parser.add_argument("--scenario", default="random_reach", choices=mdc_env.SCENARIOS)
-    parser.add_argument("--timesteps", type=float, help="total timesteps (module-samples for --env shared)")
+    parser.add_argument(
+        "--scenario",
+        default="random_reach",
+        choices=mdc_env.SCENARIOS,
+        metavar="NAME",
+        help=f"scenario to train on: {', '.join(mdc_env.SCENARIOS)}",
+    )
+    parser.add_argument(
+        "--timesteps",
+        type=float,
+        help="total timesteps, module-samples for --env shared (default: n_timesteps of the hyperparameter "
+        "file's blocks, else 1e6; with --resume the run's recorded total)",
+    )
     seeds = parser.add_mutually_exclusive_group()
-    seeds.add_argument("--seed", type=int, help="random seed (default 0)")
+    seeds.add_argument("--seed", type=int, help="random seed of the run (default: 0)")
     seeds.add_argument(
-        "--seeds", metavar="LIST", help="one run per seed, e.g. 0-4 or 0,2,5, in <run>/seed_<s>/ (see --jobs)"
+        "--seeds",
+        metavar="LIST",
+        help="one run per seed, e.g. 0-4 or 0,2,5, in <run>/seed_<s>/, see --jobs (default: one run, --seed)",
     )
     parser.add_argument("--jobs", type=int, default=1, help="--seeds: runs trained at once, in subprocesses")
-    parser.add_argument("--hyperparams", type=Path, help="YAML file (default training/hyperparams/<algo>[_<env>].yml)")
-    parser.add_argument("--params", nargs="+", default=[], metavar="KEY=VALUE", help="override hyperparameters")
     parser.add_argument(
-        "--env-kwargs", nargs="+", default=[], metavar="KEY=VALUE", help="override env keyword arguments"
-    )
-    parser.add_argument("--workers", type=int, help="subprocess workers (overrides n_workers)")
-    parser.add_argument("--arms", type=int, help="arms in the shared VecEnv (overrides n_arms)")
-    parser.add_argument("--vec", choices=("arms", "batched"), help="shared env: ModuleVecEnv or mdc_env.vector")
-    parser.add_argument("--eval-freq", type=int, help="timesteps between evaluations (0: only at the end)")
-    parser.add_argument("--eval-episodes", type=int, help="episodes per evaluation (0: no evaluation)")
-    parser.add_argument("--log-folder", type=Path, default=Path("runs"))
-    parser.add_argument(
-        "--resume", type=Path, metavar="RUN_DIR", help="continue a run (or a --seeds sweep) from its latest checkpoint"
+        "--hyperparams",
+        type=Path,
+        metavar="YAML",
+        help="hyperparameter file (default: training/hyperparams/<algo>[_<env>].yml)",
     )
     parser.add_argument(
-        "--init-from", type=Path, metavar="MODEL_ZIP", help="start a new run from a saved model's weights (init_from)"
+        "--params",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override hyperparameters, values parsed as YAML, dots for nested keys (policy_kwargs.net_arch=[64]; "
+        f"{_FROM_YAML})",
     )
     parser.add_argument(
-        "--init-log-std", type=float, metavar="X", help="set the policy's action log std to X at the start (PPO)"
+        "--env-kwargs",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"override env keyword arguments (env_kwargs), values parsed as YAML ({_FROM_YAML})",
+    )
+    parser.add_argument(
+        "--workers", type=int, metavar="N", help=f"subprocess workers, n_workers; 0 runs in-process ({_FROM_YAML})"
+    )
+    parser.add_argument("--arms", type=int, metavar="N", help=f"arms in the shared VecEnv, n_arms ({_FROM_YAML})")
+    parser.add_argument(
+        "--vec",
+        choices=("arms", "batched"),
+        help=f"shared env: arms (ModuleVecEnv) or batched (mdc_env.vector, kinematic) ({_FROM_YAML}, else arms)",
+    )
+    parser.add_argument(
+        "--eval-freq",
+        type=int,
+        metavar="STEPS",
+        help=f"timesteps between evaluations, 0: only at the end ({_FROM_YAML}, else 0)",
+    )
+    parser.add_argument(
+        "--eval-episodes",
+        type=int,
+        metavar="N",
+        help=f"episodes per evaluation, 0: no evaluation ({_FROM_YAML}, else 0)",
+    )
+    parser.add_argument(
+        "--log-folder", type=Path, default=Path("runs"), metavar="DIR", help="where new run directories go"
+    )
+    parser.add_argument(
+        "--resume",
+        type=Path,
+        metavar="RUN_DIR",
+        help="continue a run (or a --seeds sweep) from its latest checkpoint with its recorded settings; only "
+        "--timesteps, --no-progress and, for a sweep, --jobs apply (default: a new run)",
+    )
+    parser.add_argument(
+        "--init-from",
+        type=Path,
+        metavar="MODEL_ZIP",
+        help=f"start a new run from a saved model's weights, init_from ({_FROM_YAML}, else random weights)",
+    )
+    parser.add_argument(
+        "--init-log-std",
+        type=float,
+        metavar="X",
+        help=f"set the policy's action log std to X at the start, PPO only, init_log_std ({_FROM_YAML})",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
