@@ -39,17 +39,56 @@ import math
 import operator
 import os
 import sys
+import tempfile
 from collections.abc import Iterator, Sequence
 
 import numpy as np
-import pybullet
-from pybullet_utils.bullet_client import BulletClient
 
 from mdc_env import kernels
 from mdc_env.arm import ArmSpec
 from mdc_env.obstacles import Bar, Obstacle, Sphere
 
 __all__ = ["PyBulletSim"]
+
+_LIBC = ctypes.CDLL(None)
+#: The line pybullet's C module prints to fd 2 when it is imported.
+_BANNER = b"pybullet build time:"
+
+
+@contextlib.contextmanager
+def _without_banner() -> Iterator[None]:
+    """Hold back what C code writes to fd 2 meanwhile, then pass it on without pybullet's banner.
+
+    The banner comes from C, so replacing ``sys.stderr`` would not catch it; anything else written
+    (a warning, the reason an import fails) reaches stderr as before, only after the block.
+    """
+    try:
+        saved = os.dup(2)
+    except OSError:  # no fd 2 (a detached process): nothing would be shown anyway
+        yield
+        return
+    with tempfile.TemporaryFile() as held:
+        with contextlib.suppress(AttributeError, ValueError, OSError):
+            sys.stderr.flush()
+        os.dup2(held.fileno(), 2)
+        try:
+            yield
+        finally:
+            with contextlib.suppress(AttributeError, ValueError, OSError):
+                sys.stderr.flush()
+            _LIBC.fflush(None)
+            os.dup2(saved, 2)
+            os.close(saved)
+            held.seek(0)
+            lines = held.read().splitlines(keepends=True)
+            kept = b"".join(line for line in lines if not line.startswith(_BANNER))
+            if kept:
+                os.write(2, kept)
+
+
+with _without_banner():
+    import pybullet
+    from pybullet_utils.bullet_client import BulletClient
 
 _GIMBAL_MASS_FRACTION = 0.01
 #: Constraint force mixing near obstacles: a tiny regularisation without which the Dantzig LCP solver
@@ -66,7 +105,6 @@ _COMPUTED_TORQUE_MIN_MODULES = 4
 _HOLD_MARGIN = 1e-4
 #: Velocity slack (rad/s) before a substep counts as over a limit: the LCP's own rounding is ~1e-7.
 _LIMIT_SLACK = 1e-6
-_LIBC = ctypes.CDLL(None)
 _ARM_COLOR = (0.85, 0.55, 0.15, 1.0)
 _OBSTACLE_COLOR = (0.35, 0.4, 0.9, 1.0)
 
