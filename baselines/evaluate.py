@@ -11,7 +11,7 @@ result line and writes ``mdc_paper_reach.png``. Episode ``k`` of a run uses rese
     mdc-eval --scenario blocking_bars --env-kwargs control_dt=0.05 sensor_range=0.1 --episodes 20
     mdc-eval --policy planner --scenario random_obstacles --seeds-file docs/obstacles/verified.json
     mdc-eval --plots figs --video run.gif                                   # figures and a GIF
-    mdc-eval reproduce --out docs/results                                   # the paper and the benchmark
+    mdc-eval reproduce                                                      # into results/ (git-ignored)
 
 Policies: ``mdc`` (options ``--avoidance``, ``--broadcast``, ``--tau-ee`` …), ``random``,
 ``zero``, ``dls`` (centralized), ``planner`` (``baselines.planner``, ``--planner-time-budget``)
@@ -958,7 +958,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--picture",
         type=Path,
         help="summary picture of the first episode (default: <policy>_<scenario>.png in the current directory "
-        "for a single-episode run, none otherwise)",
+        "for a single-episode run, which git ignores in the repository's root; none otherwise)",
     )
     parser.add_argument("--no-picture", action="store_true", help="write no picture for a single-episode run")
     parser.add_argument(

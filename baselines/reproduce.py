@@ -1,6 +1,7 @@
 """``mdc-eval reproduce``: the paper's four experiments with MDC, and the benchmark tables.
 
-Writes into ``--out`` (default ``docs/results``):
+Writes into ``--out`` (default ``results/``, which git ignores; ``--out docs/results`` replaces the
+committed results):
 
 * ``mdc_<scenario>.png`` (+ ``_path``, ``_angles``, ``_end_effector``) for ``paper_reach``,
   ``paper_long_third_link``, ``paper_link_failure``, ``paper_two_bars`` and
@@ -16,7 +17,8 @@ Writes into ``--out`` (default ``docs/results``):
   constants;
 * ``results.json``: every summary and every per-episode row.
 
-Everything in those files comes from this command; re-run it after changing a controller.
+Everything in those files comes from this command; re-run it with ``--out docs/results`` after
+changing a controller.
 """
 
 from __future__ import annotations
@@ -47,6 +49,10 @@ from baselines.plotting import plot_summary
 from baselines.reference import DLSController
 
 __all__ = ["MDC_VARIANTS", "build_parser", "reproduce_command"]
+
+#: Where ``reproduce`` writes without ``--out``: ignored by git (``/results/``), so a run in a checkout never
+#: overwrites the committed ``docs/results``.
+DEFAULT_OUT = Path("results")
 
 PAPER_SCENARIOS = ("paper_reach", "paper_long_third_link", "paper_link_failure", "paper_two_bars")
 
@@ -185,7 +191,14 @@ def build_parser() -> argparse.ArgumentParser:
         "and tables (results.md, results.json) into one directory.",
         formatter_class=HelpFormatter,
     )
-    parser.add_argument("--out", type=Path, default=Path("docs/results"), help="output directory")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        metavar="DIR",
+        help="output directory; the default is git-ignored, --out docs/results replaces the committed results "
+        f"(default: {DEFAULT_OUT}/ in the current directory)",
+    )
     parser.add_argument("--episodes", type=int, default=100, help="random_reach episodes per benchmark row")
     parser.add_argument("--sweep-episodes", type=int, default=20, help="random_reach episodes per τ-sweep row")
     parser.add_argument("--seed", type=int, default=0, help="reset seed of the benchmark's first episode")

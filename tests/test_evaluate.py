@@ -2,8 +2,11 @@
 
 import csv
 import json
+import shutil
+import subprocess
 import sys
 import types
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -673,3 +676,33 @@ def test_a_model_trained_with_neighbour_messages_runs_with_its_cards_env_kwargs(
         "backend": "kinematic",
         "max_cycles": 3,
     }
+
+
+# -- what a run leaves in a checkout -------------------------------------------------------------------------
+def _git(*args):
+    """``git -C <repository root> *args`` (skips the test outside a git checkout)."""
+    root = Path(__file__).resolve().parents[1]
+    git = shutil.which("git")
+    if git is None or not (root / ".git").exists():
+        pytest.skip("needs git and a git checkout")
+    return subprocess.run([git, "-C", str(root), *args], capture_output=True, text=True, check=False)
+
+
+def test_reproduce_without_out_writes_into_a_git_ignored_directory_not_the_committed_results():
+    from baselines.reproduce import build_parser
+
+    out = build_parser().parse_args([]).out
+    assert "docs" not in out.parts
+    assert _git("check-ignore", "-q", str(out / "results.md")).returncode == 0
+    assert _git("ls-files", str(out)).stdout == ""  # nothing committed there to overwrite
+
+
+def test_a_single_run_in_the_repository_root_leaves_no_untracked_picture(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    lines = []
+    evaluate_command(["--max-cycles", "2", "--backend", "kinematic", "--video", "run.gif"], out=lines.append)
+    written = sorted(line.removeprefix("wrote ").split(" (")[0] for line in lines if line.startswith("wrote "))
+    assert written == ["mdc_paper_reach.png", "run.gif"]
+    for name in written:  # the same names written in the root are ignored there
+        assert _git("check-ignore", "-q", name).returncode == 0
+        assert _git("check-ignore", "-q", f"docs/{name}").returncode == 1  # pictures elsewhere stay tracked
