@@ -108,6 +108,49 @@ def test_resume_continues_from_the_latest_checkpoint(tmp_path):
     assert PPO.load(run / "final_model.zip", device="cpu").num_timesteps == 1920
 
 
+@pytest.mark.parametrize(
+    ("extra", "named"),
+    [
+        (["--scenario", "random_reach"], ["--scenario"]),  # even at its default value: it would not apply
+        (["--params", "n_steps=64", "--arms", "4"], ["--params", "--arms"]),
+        (["--env-kwargs", "max_cycles=8"], ["--env-kwargs"]),
+        (["--algo", "sac", "--env", "centralized"], ["--algo", "--env"]),
+        (["--seed", "1"], ["--seed"]),
+        (["--seeds", "0-1"], ["--seeds"]),
+        (["--eval-episodes", "0", "--eval-freq", "10"], ["--eval-episodes", "--eval-freq"]),
+        (["--log-folder", "elsewhere", "--hyperparams", "x.yml"], ["--log-folder", "--hyperparams"]),
+        (["--init-from", "m.zip", "--init-log-std", "-1"], ["--init-from", "--init-log-std"]),
+        (["--jobs", "2"], ["--jobs"]),  # a single run trains one seed
+        (["--workers", "2", "--vec", "batched"], ["--workers", "--vec"]),
+    ],
+)
+def test_resume_refuses_the_options_it_would_not_apply_naming_them(tmp_path, extra, named):
+    run = tmp_path / "ppo" / "random_reach_1"
+    run.mkdir(parents=True)
+    (run / "config.yml").write_text("timesteps: 100\n")
+    with pytest.raises(SystemExit) as raised:
+        train_mod.main(["--resume", str(run), "--timesteps", "200", "--no-progress", *extra])
+    message = raised.value.code
+    assert isinstance(message, str) and "\n" not in message and message.startswith("mdc-train: --resume")
+    for flag in named:
+        assert flag in message
+    assert "--timesteps and --no-progress" in message  # what does apply
+    assert (run / "config.yml").read_text() == "timesteps: 100\n"  # refused before anything changed
+
+
+def test_resuming_a_sweep_takes_jobs_and_refuses_the_rest(tmp_path, monkeypatch):
+    sweep_dir = tmp_path / "ppo" / "random_reach_1"
+    sweep_dir.mkdir(parents=True)
+    train_mod.sweep.write_sweep_file(sweep_dir, [0, 1], {"timesteps": 100})
+    jobs = []
+    monkeypatch.setattr(train_mod, "_run_sweep", lambda directory, command, args: jobs.append(args.jobs) or 0)
+    assert train_mod.main(["--resume", str(sweep_dir), "--jobs", "2", "--timesteps", "300", "--no-progress"]) == 0
+    assert jobs == [2] and train_mod.sweep.read_sweep_file(sweep_dir)[1]["timesteps"] == 300
+    with pytest.raises(SystemExit) as raised:
+        train_mod.main(["--resume", str(sweep_dir), "--jobs", "2", "--arms", "4"])
+    assert "so --arms would not apply; only --timesteps, --no-progress and --jobs do" in raised.value.code
+
+
 def test_runs_are_numbered_per_algo_and_scenario(tmp_path):
     dirs = [train_mod.new_run_dir(tmp_path, "ppo", "shared", "random_reach") for _ in range(2)]
     other = train_mod.new_run_dir(tmp_path, "sac", "goal", "paper_reach")

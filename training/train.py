@@ -809,7 +809,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="RUN_DIR",
         help="continue a run (or a --seeds sweep) from its latest checkpoint with its recorded settings; only "
-        "--timesteps, --no-progress and, for a sweep, --jobs apply (default: a new run)",
+        "--timesteps, --no-progress and, for a sweep, --jobs may be given with it (default: a new run)",
     )
     parser.add_argument(
         "--init-from",
@@ -907,13 +907,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.jobs < 1:
         raise SystemExit(f"mdc-train: --jobs must be at least 1, got {args.jobs}")
     if args.resume is not None:
-        for flag, value in (
-            ("--seeds", args.seeds),
-            ("--init-from", args.init_from),
-            ("--init-log-std", args.init_log_std),
-        ):
-            if value is not None:
-                raise SystemExit(f"mdc-train: {flag} starts a new run; it cannot be combined with --resume")
+        _refuse_unapplied_resume_options(argv, sweep.is_sweep(args.resume))
         if sweep.is_sweep(args.resume):
             return _resume_sweep(args, command)
         run_dir = args.resume
@@ -942,6 +936,35 @@ def main(argv: Sequence[str] | None = None) -> int:
             line += f" (MDC {final['mdc_success_rate']:.2f})"
     print(line + f"; model {run_dir / 'final_model.zip'}")
     return 0
+
+
+#: What ``--resume`` applies: everything else comes from the run's (or sweep's) recorded configuration.
+_RESUME_OPTIONS = ("resume", "timesteps", "no_progress")
+#: A sweep's resume also trains several seeds at once.
+_RESUME_SWEEP_OPTIONS = (*_RESUME_OPTIONS, "jobs")
+
+
+def _given_options(argv: Sequence[str]) -> dict[str, str]:
+    """``{dest: flag}`` of the options on the command line ``argv``, whatever their values."""
+    parser = build_parser()
+    for action in parser._actions:
+        action.default = argparse.SUPPRESS  # so only what argv sets lands in the namespace
+    given = vars(parser.parse_args(argv))
+    flags = {action.dest: action.option_strings[0] for action in parser._actions if action.option_strings}
+    return {dest: flags[dest] for dest in given}
+
+
+def _refuse_unapplied_resume_options(argv: Sequence[str], is_sweep: bool) -> None:
+    """Stop with one line naming the options given with ``--resume`` that it would silently ignore."""
+    applied = _RESUME_SWEEP_OPTIONS if is_sweep else _RESUME_OPTIONS
+    ignored = [flag for dest, flag in _given_options(argv).items() if dest not in applied]
+    if ignored:
+        kept = "--timesteps, --no-progress and --jobs" if is_sweep else "--timesteps and --no-progress"
+        what = "sweep" if is_sweep else "run"
+        raise SystemExit(
+            f"mdc-train: --resume continues a {what} with its recorded settings, so {', '.join(ignored)} would "
+            f"not apply; only {kept} do with --resume (start a new run to change the others)"
+        )
 
 
 def _parse_seeds(text: str) -> list[int]:
