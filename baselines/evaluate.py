@@ -11,7 +11,7 @@ result line and writes ``mdc_paper_reach.png``. Episode ``k`` of a run uses rese
     mdc-eval --scenario blocking_bars --env-kwargs control_dt=0.05 sensor_range=0.1 --episodes 20
     mdc-eval --policy planner --scenario random_obstacles --seeds-file docs/obstacles/verified.json
     mdc-eval --plots figs --video run.gif                                   # figures and a GIF
-    mdc-eval reproduce --out docs/results                                   # the paper and the benchmark
+    mdc-eval reproduce                                                      # into results/ (git-ignored)
 
 Policies: ``mdc`` (options ``--avoidance``, ``--broadcast``, ``--tau-ee`` …), ``random``,
 ``zero``, ``dls`` (centralized), ``planner`` (``baselines.planner``, ``--planner-time-budget``)
@@ -53,8 +53,10 @@ from typing import Any
 
 import numpy as np
 
+from baselines.cli import HelpFormatter
 from baselines.mdc import AVOIDANCE_MODES, MDCConfig, MDCController
 from baselines.plotting import (
+    DEFAULT_VIDEO_SIZE,
     Trajectory,
     plot_angles,
     plot_end_effector,
@@ -62,7 +64,7 @@ from baselines.plotting import (
     plot_proximity,
     plot_summary,
     sensor_distances,
-    write_video,
+    write_trajectory_video,
 )
 from baselines.reference import DLSController, RandomPolicy, ZeroPolicy
 from mdc_env.arguments import MODULE_FIELDS as MODULE_FIELDS
@@ -92,6 +94,8 @@ POLICY_NAMES = ("mdc", "random", "zero", "dls", "planner")
 
 #: Seconds the planner may search per episode unless ``--planner-time-budget`` says otherwise.
 DEFAULT_PLANNER_TIME_BUDGET_S = 5.0
+#: Smallest and largest video frame side (pixels) ``--size`` accepts: below, the text is unreadable.
+MIN_FRAME_SIDE, MAX_FRAME_SIDE = 64, 4096
 
 
 # -- policies ------------------------------------------------------------------------------------
@@ -770,17 +774,23 @@ def write_figures(traj: Trajectory, directory: str | Path, stem: str) -> list[Pa
 
 
 def record_video(
-    policy: Any, scenario: str, seed: int, path: str | Path, frame_every: int = 1, env_kwargs: Mapping | None = None
+    policy: Any,
+    scenario: str,
+    seed: int,
+    path: str | Path,
+    frame_every: int = 1,
+    env_kwargs: Mapping | None = None,
+    size: tuple[int, int] = DEFAULT_VIDEO_SIZE,
 ) -> tuple[Path, int]:
-    """Run one episode with ``render_mode="rgb_array"`` and write its frames in real time; returns the path and count."""
-    env = make_env(scenario, env_kwargs, render_mode="rgb_array")
-    frames: list[np.ndarray] = []
+    """Run one recorded episode and write it as a video of ``size`` (width, height) pixels playing in
+    real time (:func:`baselines.plotting.write_trajectory_video`); returns the path and the frame count."""
+    env = make_env(scenario, env_kwargs)
     try:
-        run_episode(env, policy, seed, frames=frames, frame_every=frame_every)
+        result = run_episode(env, policy, seed, record=True)
     finally:
         env.close()
-    fps = 1.0 / (env.control_dt * frame_every)  # one frame per kept step: real time at any control rate
-    return write_video(frames, path, fps=fps), len(frames)
+    assert result.trajectory is not None
+    return write_trajectory_video(result.trajectory, path, frame_every, size)
 
 
 # -- command line ----------------------------------------------------------------------------------
@@ -797,13 +807,33 @@ _MDC_OPTIONS = (
 def _add_mdc_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("MDC options (--policy mdc only)")
     defaults = MDCConfig()
-    group.add_argument("--avoidance", choices=AVOIDANCE_MODES, help=f"default {defaults.avoidance}")
-    group.add_argument("--broadcast", action="store_true", default=None, help="relay avoidance to base-side modules")
     group.add_argument(
-        "--broadcast-depth", type=int, help=f"hops a request travels (default {defaults.broadcast_depth})"
+        "--avoidance",
+        choices=AVOIDANCE_MODES,
+        help="how a module whose proximity sensor fires steers away: off, literal (the paper's eq. 10), "
+        f"repel or chain; see docs/baselines.md (default: {defaults.avoidance})",
     )
-    group.add_argument("--tau-ee", type=float, help=f"end-effector τ in s (default {defaults.tau_end_effector})")
-    group.add_argument("--tau-growth", type=float, help=f"τ factor per hop to the base (default {defaults.tau_growth})")
+    group.add_argument(
+        "--broadcast", action="store_true", default=None, help="relay avoidance requests to base-side modules"
+    )
+    group.add_argument(
+        "--broadcast-depth",
+        type=int,
+        metavar="HOPS",
+        help=f"hops a request travels (--broadcast; default: {defaults.broadcast_depth})",
+    )
+    group.add_argument(
+        "--tau-ee",
+        type=float,
+        metavar="SECONDS",
+        help=f"end-effector module's time constant τ (default: {defaults.tau_end_effector})",
+    )
+    group.add_argument(
+        "--tau-growth",
+        type=float,
+        metavar="FACTOR",
+        help=f"τ factor per hop towards the base (default: {defaults.tau_growth})",
+    )
 
 
 def _mdc_config(parser: argparse.ArgumentParser, args: argparse.Namespace) -> MDCConfig | None:
@@ -839,24 +869,57 @@ def mdc_label(config: MDCConfig) -> str:
     return "mdc" + (f"[{', '.join(changed)}]" if changed else "")
 
 
+#: The usage lines of ``mdc-eval``: the run command and its ``reproduce`` subcommand.
+USAGE = """%(prog)s [options]             evaluate a policy (the options below)
+       %(prog)s reproduce [options]   the paper's experiments and the benchmark (%(prog)s reproduce --help)"""
+
+DESCRIPTION = """Run a policy on a modular-arm scenario and report, per episode, success, time to goal,
+final distance and contacts, with optional JSON/CSV rows, figures and a video.
+Without arguments: MDC on paper_reach, one episode, seed 0, and the summary picture
+mdc_paper_reach.png."""
+
+EPILOG = """examples:
+  mdc-eval --policy dls --scenario blocking_bars --episodes 100 --csv dls.csv
+  mdc-eval --policy model.zip --scenario random_reach --episodes 10
+  mdc-eval --scenario blocking_bars --env-kwargs control_dt=0.05 sensor_range=0.1 --episodes 20
+  mdc-eval --scenario paper_two_bars --plots figs --video run.gif --size 800x600
+  mdc-eval reproduce --out my_results"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mdc-eval",
-        description="Evaluate a policy on a modular-arm scenario (no arguments: MDC on paper_reach). "
-        "'mdc-eval reproduce --out DIR' reproduces the paper and the benchmark.",
+        usage=USAGE,
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=HelpFormatter,
     )
-    parser.add_argument("--policy", default="mdc", help=f"one of {POLICY_NAMES} or a saved SB3 model .zip")
-    parser.add_argument("--scenario", default="paper_reach", choices=SCENARIOS)
-    parser.add_argument("--episodes", type=int, help="episodes to run (default 1, or every seed of --seeds-file)")
-    parser.add_argument("--seed", type=int, help="episode k uses reset seed seed + k (default 0)")
+    parser.add_argument(
+        "--policy", default="mdc", help=f"one of {', '.join(POLICY_NAMES)}, or the path of a saved SB3 model .zip"
+    )
+    parser.add_argument(
+        "--scenario",
+        default="paper_reach",
+        choices=SCENARIOS,
+        metavar="NAME",
+        help=f"scenario to run: {', '.join(SCENARIOS)}",
+    )
+    parser.add_argument("--episodes", type=int, help="episodes to run (default: 1, or every seed of --seeds-file)")
+    parser.add_argument(
+        "--seed", type=int, help="reset seed of the first episode; episode k uses seed + k (default: 0)"
+    )
     parser.add_argument(
         "--seeds-file",
         type=Path,
         help="run exactly these seeds: a JSON list, or a verified set with a 'verified_seeds' list "
-        "(with --episodes N, its first N)",
+        "(with --episodes N, its first N; default: the seeds of --seed)",
     )
-    parser.add_argument("--max-cycles", type=int, default=None, help="override the scenario's episode length")
-    parser.add_argument("--backend", choices=BACKENDS, help="physics backend of the env (default pybullet)")
+    parser.add_argument(
+        "--max-cycles", type=int, help="episode length in control steps (default: the scenario's episode length)"
+    )
+    parser.add_argument(
+        "--backend", choices=BACKENDS, help=f"physics backend of the env: {', '.join(BACKENDS)} (default: pybullet)"
+    )
     parser.add_argument(
         "--env-kwargs",
         action="append",
@@ -865,26 +928,70 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="env arguments, values as Python literals: control_dt=0.05, num_modules=8, physics_dt=0.005, "
         "max_cycles=..., success_tolerance=..., any module field for every module (sensor_range=0.1, "
-        "radius=0.02 …) or lengths=[0.1, 0.1, 0.3, 0.1, 0.1, 0.1] (one per module)",
+        "radius=0.02 …) or lengths=[0.1, 0.1, 0.3, 0.1, 0.1, 0.1] (one per module) (default: none, the "
+        "scenario's, plus a saved model's card)",
     )
     parser.add_argument(
-        "--torch-threads", type=int, default=1, help="torch threads for a saved SB3 model (default 1: fastest here)"
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch threads for a saved SB3 model; one is fastest for these small networks",
     )
     parser.add_argument(
         "--planner-time-budget",
         type=float,
-        help=f"seconds the planner may search per episode (--policy planner; default {DEFAULT_PLANNER_TIME_BUDGET_S})",
+        metavar="SECONDS",
+        help=f"seconds the planner may search per episode (--policy planner; default: {DEFAULT_PLANNER_TIME_BUDGET_S})",
     )
-    parser.add_argument("--json", type=Path, help="per-episode rows and the summary as JSON")
-    parser.add_argument("--csv", type=Path, help="per-episode rows as CSV")
-    parser.add_argument("--plots", "--out", dest="plots", type=Path, help="directory for the figures (first episode)")
-    parser.add_argument("--picture", type=Path, help="summary picture path (default: <policy>_<scenario>.png)")
+    parser.add_argument("--json", type=Path, help="write per-episode rows and the summary as JSON (default: none)")
+    parser.add_argument("--csv", type=Path, help="write per-episode rows as CSV (default: none)")
+    parser.add_argument(
+        "--plots",
+        "--out",
+        dest="plots",
+        type=Path,
+        metavar="DIR",
+        help="write the first episode's figures (path, angles, end effector, sensors, summary) into DIR "
+        "(default: none)",
+    )
+    parser.add_argument(
+        "--picture",
+        type=Path,
+        help="summary picture of the first episode (default: <policy>_<scenario>.png in the current directory "
+        "for a single-episode run, which git ignores in the repository's root; none otherwise)",
+    )
     parser.add_argument("--no-picture", action="store_true", help="write no picture for a single-episode run")
-    parser.add_argument("--video", type=Path, help="GIF (or MP4 with imageio-ffmpeg) of the first episode")
-    parser.add_argument("--frame-every", type=int, default=1, help="keep every k-th frame in the video")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument(
+        "--video", type=Path, help="write a GIF (or MP4 with imageio-ffmpeg) of the first episode (default: none)"
+    )
+    parser.add_argument(
+        "--size",
+        type=parse_size,
+        metavar="WxH",
+        help=f"video frame size in pixels, {MIN_FRAME_SIDE} to {MAX_FRAME_SIDE} a side "
+        f"(default: {DEFAULT_VIDEO_SIZE[0]}x{DEFAULT_VIDEO_SIZE[1]})",
+    )
+    parser.add_argument(
+        "--frame-every", type=int, default=1, metavar="K", help="keep every K-th step's frame in the video"
+    )
+    parser.add_argument(
+        "--no-progress", action="store_true", help="hide the progress bar of runs of more than one episode"
+    )
     _add_mdc_options(parser)
     return parser
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` → ``(640, 480)``: a video frame's width and height in pixels (``argparse`` type)."""
+    width, sep, height = text.strip().lower().partition("x")
+    if not (sep and width.isdigit() and height.isdigit()):
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels such as 640x480, got {text!r}")
+    size = (int(width), int(height))
+    if not all(MIN_FRAME_SIDE <= side <= MAX_FRAME_SIDE for side in size):
+        raise argparse.ArgumentTypeError(
+            f"each side must be {MIN_FRAME_SIDE} to {MAX_FRAME_SIDE} pixels, got {size[0]}x{size[1]}"
+        )
+    return size
 
 
 def _check_counts(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -898,6 +1005,8 @@ def _check_counts(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
         parser.error(f"--planner-time-budget must be a positive time in seconds, got {budget}")
     if budget is not None and args.policy != "planner":
         parser.error(f"--planner-time-budget does nothing with --policy {args.policy}")
+    if args.size is not None and args.video is None:
+        parser.error("--size sets the video frame size; it does nothing without --video")
 
 
 def _seeds(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[int]:
@@ -1057,18 +1166,22 @@ def _abandon(
     raise SystemExit(code)
 
 
+def _wants_picture(args: argparse.Namespace, episodes: int) -> bool:
+    """Whether the run writes figures or the summary picture (by default for a single episode)."""
+    return args.plots is not None or args.picture is not None or (episodes == 1 and not args.no_picture)
+
+
 def _run(
     args: argparse.Namespace, env: ModularArmEnv, policy: Any, label: str, seeds: list[int], meta: Mapping[str, Any]
 ) -> list[EpisodeResult]:
     """Every episode, or a recorded incomplete run and a non-zero exit if one raises or the user interrupts."""
-    want_picture = args.plots is not None or (len(seeds) == 1 and not args.no_picture) or args.picture
     results: list[EpisodeResult] = []
     episodes = iter_episodes(
         env,
         policy,
         seeds,
         label=label,
-        record_first=bool(want_picture),
+        record_first=_wants_picture(args, len(seeds)) or args.video is not None,
         progress=not args.no_progress and len(seeds) > 1,
     )
     try:
@@ -1151,17 +1264,18 @@ def evaluate_command(argv: Sequence[str] | None = None, out: Callable[[str], Non
         out(f"wrote {write_json(args.json, meta, results)}")
     if args.csv is not None:
         out(f"wrote {write_csv(args.csv, results)}")
-    _write_pictures(args, policy, results[0].trajectory, out)
-    if args.video is not None:
-        path, count = record_video(policy, args.scenario, seeds[0], args.video, args.frame_every, env_kwargs)
-        out(f"wrote {path} ({count} frames)")
+    traj = results[0].trajectory
+    if traj is not None and _wants_picture(args, len(results)):
+        _write_pictures(args, policy, traj, out)
+    if traj is not None and args.video is not None:
+        size = DEFAULT_VIDEO_SIZE if args.size is None else args.size
+        path, count = write_trajectory_video(traj, args.video, args.frame_every, size)
+        out(f"wrote {path} ({count} frames, {size[0]}x{size[1]})")
     return results
 
 
-def _write_pictures(args: argparse.Namespace, policy: Any, traj: Trajectory | None, out: Callable[[str], None]) -> None:
+def _write_pictures(args: argparse.Namespace, policy: Any, traj: Trajectory, out: Callable[[str], None]) -> None:
     """The first episode's figures (``--plots``) and summary picture (``--picture``, or by default for one episode)."""
-    if traj is None:
-        return
     stem = f"{args.policy if args.policy in POLICY_NAMES else policy.name}_{args.scenario}"
     if args.plots is not None:
         for path in write_figures(traj, args.plots, stem):

@@ -2,8 +2,11 @@
 
 import csv
 import json
+import shutil
+import subprocess
 import sys
 import types
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -120,9 +123,30 @@ def test_cli_plots_and_video_are_written_headless(tmp_path):
         assert path.stat().st_size > 20_000
         assert iio.improps(path).shape[0] >= 400  # height in pixels
     props = iio.improps(video)
-    assert props.shape == (results[0].steps + 1, 240, 320, 3)  # reset frame + one per step
+    assert props.shape == (results[0].steps + 1, 480, 640, 3)  # reset frame + one per step, default size
     frames = iio.imread(video)
     assert frames[0].std() > 1.0  # not a blank picture
+
+
+def test_cli_size_sets_the_video_frame_size(tmp_path):
+    import imageio.v3 as iio
+
+    video = tmp_path / "run.gif"
+    args = ["--max-cycles", "3", "--no-picture", "--video", str(video), "--size", "200x150", "--frame-every", "2"]
+    lines = []
+    evaluate_command(args, out=lines.append)
+    assert iio.improps(video).shape == (2, 150, 200, 3)  # samples 0 and 2 of 4
+    assert f"wrote {video} (2 frames, 200x150)" in lines
+    assert not list(tmp_path.glob("*.png"))
+
+
+@pytest.mark.parametrize("size", ["0x10", "abc", "640", "640x", "x480", "63x480", "640x5000", "-640x480", "6.4x4.8"])
+def test_cli_refuses_a_bad_video_size_naming_size(capsys, tmp_path, size):
+    _usage_error(capsys, ["--video", str(tmp_path / "v.gif"), "--size", size], "--size")
+
+
+def test_cli_refuses_size_without_video(capsys):
+    _usage_error(capsys, ["--size", "200x150"], "--size", "--video")
 
 
 class _BoxEnv(gym.Env):
@@ -652,3 +676,33 @@ def test_a_model_trained_with_neighbour_messages_runs_with_its_cards_env_kwargs(
         "backend": "kinematic",
         "max_cycles": 3,
     }
+
+
+# -- what a run leaves in a checkout -------------------------------------------------------------------------
+def _git(*args):
+    """``git -C <repository root> *args`` (skips the test outside a git checkout)."""
+    root = Path(__file__).resolve().parents[1]
+    git = shutil.which("git")
+    if git is None or not (root / ".git").exists():
+        pytest.skip("needs git and a git checkout")
+    return subprocess.run([git, "-C", str(root), *args], capture_output=True, text=True, check=False)
+
+
+def test_reproduce_without_out_writes_into_a_git_ignored_directory_not_the_committed_results():
+    from baselines.reproduce import build_parser
+
+    out = build_parser().parse_args([]).out
+    assert "docs" not in out.parts
+    assert _git("check-ignore", "-q", str(out / "results.md")).returncode == 0
+    assert _git("ls-files", str(out)).stdout == ""  # nothing committed there to overwrite
+
+
+def test_a_single_run_in_the_repository_root_leaves_no_untracked_picture(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    lines = []
+    evaluate_command(["--max-cycles", "2", "--backend", "kinematic", "--video", "run.gif"], out=lines.append)
+    written = sorted(line.removeprefix("wrote ").split(" (")[0] for line in lines if line.startswith("wrote "))
+    assert written == ["mdc_paper_reach.png", "run.gif"]
+    for name in written:  # the same names written in the root are ignored there
+        assert _git("check-ignore", "-q", name).returncode == 0
+        assert _git("check-ignore", "-q", f"docs/{name}").returncode == 1  # pictures elsewhere stay tracked
