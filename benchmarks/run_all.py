@@ -1,7 +1,7 @@
 """Run every performance benchmark in turn and print their tables (what docs/performance.md shows).
 
-Run: ``python -m benchmarks.run_all`` (a few minutes on 2 cores, most of them the contact
-agreement's MDC episodes on both backends). Each benchmark
+Run: ``python -m benchmarks.run_all`` (several minutes on 2 cores, most of them the contact
+agreement's MDC episodes on both backends and training_speed's PPO runs, ≈ 4 min). Each benchmark
 is a separate process (``python -m benchmarks.<name>``); PyBullet's own console
 chatter is filtered out.
 """
@@ -17,6 +17,7 @@ BENCHMARKS = (
     "mdc_cost",
     "scaling",
     "training_throughput",
+    "training_speed",
     "kinematic_vs_pybullet",
     "physics_settings",
     "reset_cost",
