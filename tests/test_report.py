@@ -262,9 +262,14 @@ def test_fast_report_with_seed_groups_writes_statistics_profiles_and_the_ablatio
     # The same models under two names: no difference, so P(with > without) is one half.
     (ablation,) = [e for e in stats["improvement"] if e["y"] == "tiny_nomsg" and e["metric"] == "success"]
     assert ablation["probability"]["point"] == 0.5
-    assert len(stats["versus_mdc"]) == 4 and all(
+    # Two groups x two families against MDC, and on the verified family against the chain avoider too.
+    assert len(stats["versus_mdc"]) == 6 and all(
         e["outcome"] in ("beats", "worse", "overlaps") for e in stats["versus_mdc"]
     )
+    chain = [e for e in stats["versus_mdc"] if e["reference"] == "MDC chain"]
+    assert {(e["group"], e["family"]) for e in chain} == {("tiny", "blocking_bars_verified"),
+                                                         ("tiny_nomsg", "blocking_bars_verified")}  # fmt: skip
+    assert "MDC chain's" in text  # the sentence compares with the chain avoider's interval
     for heading in ("## Over training seeds", "### Probability of improvement", "## Messages ablation: `tiny` vs"):
         assert heading in text
     assert text.count("- **tiny") >= 2 and "| planner | 2 |" in text and "| MDC chain | 2 |" in text

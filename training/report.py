@@ -725,23 +725,31 @@ def _versus_mdc(
     families: Sequence[Family],
     groups: Sequence[SeedGroup],
 ) -> list[dict[str, Any]]:
-    """Per group and family: its IQM interval on the family's headline metric against MDC's, and the outcome."""
+    """Per group and family: its IQM interval on the family's headline metric against MDC's, and the outcome.
+
+    On the planner-verified families a second entry compares it with the best MDC variant there,
+    the chain avoider (``reference`` names what ``mdc`` holds).
+    """
     versus = []
     for group in groups:
         for family in families:
             ours = per_family[family.headline][group.name][family.key]
-            mdc = per_family[family.headline]["MDC"][family.key]
-            outcome = "beats" if ours.above(mdc) else "worse" if ours.below(mdc) else "overlaps"
-            versus.append(
-                {
-                    "group": group.name,
-                    "family": family.key,
-                    "metric": family.headline,
-                    "group_iqm": ours,
-                    "mdc": mdc,
-                    "outcome": outcome,
-                }
-            )
+            for reference in ("MDC", "MDC chain"):
+                theirs = per_family[family.headline].get(reference, {}).get(family.key)
+                if theirs is None:
+                    continue
+                outcome = "beats" if ours.above(theirs) else "worse" if ours.below(theirs) else "overlaps"
+                versus.append(
+                    {
+                        "group": group.name,
+                        "family": family.key,
+                        "metric": family.headline,
+                        "reference": reference,
+                        "group_iqm": ours,
+                        "mdc": theirs,
+                        "outcome": outcome,
+                    }
+                )
     return versus
 
 
@@ -949,14 +957,13 @@ def _statistics_markdown(
             "everywhere dominates it.",
             "",
         ]
-    lines += ["### Against MDC, family by family", ""]
+    lines += ["### Against MDC (and the chain avoider on the planner-verified families), family by family", ""]
     for entry in stats["versus_mdc"]:
-        lines.append(
-            "- "
-            + _versus_sentence(
-                entry["group"], titles[entry["family"]], entry["metric"], entry["group_iqm"], entry["mdc"]
-            )
+        other = entry.get("reference", "MDC")
+        sentence = _versus_sentence(
+            entry["group"], titles[entry["family"]], entry["metric"], entry["group_iqm"], entry["mdc"], other
         )
+        lines.append("- " + sentence)
     lines.append("")
     for group in groups:
         lines += [f"### Seeds of `{group.name}`: success / success without contact (%)", ""]
