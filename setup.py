@@ -1,9 +1,38 @@
-"""Build of the compiled kernels; everything else about the package is in pyproject.toml."""
+"""Build of the compiled kernels and the run-time data kept outside the packages; the rest is in pyproject.toml."""
+
+from __future__ import annotations
+
+import runpy
+from pathlib import Path
 
 import numpy
 from setuptools import Extension, setup
+from setuptools.command.build_py import build_py
+
+HERE = Path(__file__).resolve().parent
+# Read, not imported: importing baselines would need the project's dependencies at build time.
+_shipped = runpy.run_path(str(HERE / "baselines" / "shipped.py"))
+SHIPPED_FILES: tuple[str, ...] = _shipped["SHIPPED_FILES"]
+PACKAGED = Path("baselines") / _shipped["PACKAGED"].name
+
+
+class BuildPyWithShippedFiles(build_py):
+    """Copies the files of ``baselines.shipped.SHIPPED_FILES`` (seed sets, models) into the wheel."""
+
+    def run(self) -> None:
+        super().run()
+        if self.editable_mode:
+            return  # an editable install reads them in the checkout
+        for relative in SHIPPED_FILES:
+            source = HERE / relative
+            if not source.is_file():  # a wheel without them would fail only when a command reads them
+                raise FileNotFoundError(f"{relative} (listed in baselines/shipped.py) is missing from the source tree")
+            target = Path(self.build_lib) / PACKAGED / relative
+            self.mkpath(str(target.parent))
+            self.copy_file(str(source), str(target))
+
 
 # No -ffast-math: results must be reproducible and the kernels rely on IEEE inf.
 # numpy's headers: the kernels read numpy arrays through its C API (see Buffers in the source).
 kernels = Extension("mdc_env._kernels", sources=["mdc_env/_kernels.c"], include_dirs=[numpy.get_include()])
-setup(ext_modules=[kernels])
+setup(ext_modules=[kernels], cmdclass={"build_py": BuildPyWithShippedFiles})

@@ -38,16 +38,15 @@ from baselines.evaluate import (
     table_row,
 )
 from baselines.mdc import MDCConfig
+from baselines.shipped import shipped_file
 
 __all__ = ["OBSTACLE_ROWS", "VERIFIED_SETS", "ObstacleRow", "obstacle_section"]
 
-ROOT = Path(__file__).resolve().parent.parent
-#: The planner-verified evaluation sets (written by ``python -m baselines.solvable``).
+#: The planner-verified evaluation sets (written by ``python -m baselines.solvable``; a wheel carries copies).
 VERIFIED_SETS: dict[str, Path] = {
-    "blocking_bars": ROOT / "docs" / "obstacles" / "blocking_bars_verified.json",
-    "random_obstacles": ROOT / "docs" / "obstacles" / "random_obstacles_verified.json",
+    scenario: shipped_file(f"docs/obstacles/{scenario}_verified.json")
+    for scenario in ("blocking_bars", "random_obstacles")
 }
-MODELS = ROOT / "models"
 #: Sensor shell radius (m) of the "is the shell the limit?" rows (the paper's is 0.05 m).
 WIDE_SHELL = 0.15
 
@@ -81,8 +80,8 @@ OBSTACLE_ROWS: tuple[ObstacleRow, ...] = (
     ),
     ObstacleRow("dls", "dls"),
     ObstacleRow("planner", "planner"),
-    ObstacleRow("ppo_shared_random_reach", str(MODELS / "ppo_shared_random_reach.zip")),
-    ObstacleRow("ppo_shared_mixed_4_12", str(MODELS / "ppo_shared_mixed_4_12.zip")),
+    ObstacleRow("ppo_shared_random_reach", str(shipped_file("models/ppo_shared_random_reach.zip"))),
+    ObstacleRow("ppo_shared_mixed_4_12", str(shipped_file("models/ppo_shared_mixed_4_12.zip"))),
 )
 
 
