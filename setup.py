@@ -7,7 +7,9 @@ from pathlib import Path
 
 import numpy
 from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
 from setuptools.command.build_py import build_py
+from setuptools.errors import CCompilerError, ExecError, PlatformError
 
 HERE = Path(__file__).resolve().parent
 # Read, not imported: importing baselines would need the project's dependencies at build time.
@@ -32,7 +34,20 @@ class BuildPyWithShippedFiles(build_py):
             self.copy_file(str(source), str(target))
 
 
+class OptionalBuildExt(build_ext):
+    """Says in one line why the (optional) kernels were not built; the install goes on without them."""
+
+    def build_extension(self, ext: Extension) -> None:
+        try:
+            super().build_extension(ext)
+        except (CCompilerError, ExecError, PlatformError) as err:  # no working C compiler
+            print(f"mdc_env: C kernels not built ({err}); the slower numpy reference implementation will run")
+
+
 # No -ffast-math: results must be reproducible and the kernels rely on IEEE inf.
 # numpy's headers: the kernels read numpy arrays through its C API (see Buffers in the source).
-kernels = Extension("mdc_env._kernels", sources=["mdc_env/_kernels.c"], include_dirs=[numpy.get_include()])
-setup(ext_modules=[kernels], cmdclass={"build_py": BuildPyWithShippedFiles})
+# Optional: without a C compiler mdc_env runs their numpy reference (mdc_env/kernels.py warns at import).
+kernels = Extension(
+    "mdc_env._kernels", sources=["mdc_env/_kernels.c"], include_dirs=[numpy.get_include()], optional=True
+)
+setup(ext_modules=[kernels], cmdclass={"build_py": BuildPyWithShippedFiles, "build_ext": OptionalBuildExt})

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import math
+import os
+import shlex
+import shutil
+import sysconfig
 
 import numpy as np
 import pytest
@@ -14,6 +18,20 @@ from mdc_env.arm import SIMULATION_MODULE, ArmSpec
 from mdc_env.obstacles import Bar, Sphere
 
 compiled = kernels.compiled
+
+
+def _c_compiler() -> str | None:
+    """The C compiler a build here would run ($CC, else the one Python was built with), if it exists."""
+    command = os.environ.get("CC") or sysconfig.get_config_var("CC") or ""
+    words = shlex.split(command)
+    return shutil.which(words[0]) if words else None
+
+
+#: The kernels are optional (setup.py builds them where a C compiler works): tests of the compiled
+#: code itself skip without them, while everything else runs on the numpy reference.
+needs_compiled = pytest.mark.skipif(
+    compiled is None, reason="mdc_env._kernels is not built (no C compiler at install): the numpy reference runs"
+)
 OBSTACLES = [
     Bar(start=(0.1, -0.3, 0.2), end=(0.1, 0.3, 0.2), radius=0.02),
     Sphere(center=(0.0, 0.05, 0.3), radius=0.04),  # zero-length core segment
@@ -33,8 +51,11 @@ def _batch(rng: np.random.Generator, arms: int, num_modules: int = 6):
     return angles, core.BatchObstacles.from_lists(lists, count=3)
 
 
-def test_compiled_kernels_are_built_by_the_install():
-    assert compiled is not None, "pip install -e . must compile mdc_env._kernels (a C compiler is required)"
+@pytest.mark.skipif(
+    compiled is None and _c_compiler() is None, reason="no C compiler here: the install skips the kernels"
+)
+def test_compiled_kernels_are_built_by_the_install_where_a_c_compiler_exists():
+    assert compiled is not None, f"a C compiler exists ({_c_compiler()}): reinstall (pip install -e .) to build them"
 
 
 @pytest.fixture
@@ -47,6 +68,7 @@ def numpy_reference(monkeypatch):
     return use
 
 
+@needs_compiled
 @pytest.mark.parametrize("arms", [1, 7, 40])
 def test_compiled_geometry_and_readings_equal_the_numpy_reference(arms, numpy_reference):
     rng = np.random.default_rng(arms)
@@ -80,6 +102,7 @@ def test_compiled_geometry_and_readings_equal_the_numpy_reference(arms, numpy_re
     assert np.isinf(fast.clearance[1::4]).all(), "obstacle-free arms have infinite clearance"
 
 
+@needs_compiled
 def test_compiled_readings_without_obstacles_equal_the_numpy_reference(numpy_reference):
     rng = np.random.default_rng(3)
     constants = core.ArmConstants.from_arm(_arm(4))
@@ -94,6 +117,7 @@ def test_compiled_readings_without_obstacles_equal_the_numpy_reference(numpy_ref
     np.testing.assert_allclose(fast.end_effector, ref.end_effector, atol=1e-12)
 
 
+@needs_compiled
 def test_compiled_observations_equal_the_numpy_reference_with_angles_wrapped(numpy_reference):
     rng = np.random.default_rng(4)
     constants = core.ArmConstants.from_arm(_arm())
@@ -110,6 +134,7 @@ def test_compiled_observations_equal_the_numpy_reference_with_angles_wrapped(num
     assert np.abs(fast[..., core.OBS["joint_angles"]]).max() <= np.float32(math.pi)
 
 
+@needs_compiled
 @pytest.mark.parametrize("with_health", [True, False])
 def test_compiled_actuator_limits_equal_the_numpy_reference(with_health, numpy_reference):
     rng = np.random.default_rng(5)
@@ -126,6 +151,7 @@ def test_compiled_actuator_limits_equal_the_numpy_reference(with_health, numpy_r
     np.testing.assert_array_equal(fast, ref)  # bitwise: the kernel skips only braking bounds that cannot bind
 
 
+@needs_compiled
 def test_compiled_actuator_limits_skip_no_braking_bound_that_binds(numpy_reference):
     """Near the stops (where the braking bound binds) and far from them (where the kernel skips it),
     at speeds up to four times the limit (after a contact), the kernel equals the reference bitwise."""
@@ -145,6 +171,7 @@ def test_compiled_actuator_limits_skip_no_braking_bound_that_binds(numpy_referen
     assert (fast != np.minimum(np.maximum(target, -constants.max_velocity), constants.max_velocity)).any()
 
 
+@needs_compiled
 def test_mdc_paths_with_compiled_kernels_equal_the_numpy_reference(numpy_reference):
     def path() -> np.ndarray:
         env = mdc_env.parallel_env(scenario="paper_two_bars", backend="kinematic", max_cycles=120)
@@ -162,7 +189,7 @@ def test_mdc_paths_with_compiled_kernels_equal_the_numpy_reference(numpy_referen
     np.testing.assert_allclose(fast, path(), atol=1e-9)
 
 
-@pytest.mark.skipif(compiled is None, reason="kernels not built")
+@needs_compiled
 def test_compiled_kernels_reject_malformed_buffers():
     constants = core.ArmConstants.from_arm(_arm(2))
     angles = np.zeros((1, 2, 2))
@@ -184,6 +211,7 @@ def test_compiled_kernels_reject_malformed_buffers():
         compiled.geometry(*geometry_args, *obstacle_args, outputs[0], outputs[1], read_only, *outputs[3:])
 
 
+@needs_compiled
 def test_compiled_reward_terms_equal_the_numpy_reference(numpy_reference):
     rng = np.random.default_rng(6)
     constants = core.ArmConstants.from_arm(_arm())
@@ -224,6 +252,7 @@ def test_the_env_parses_well_formed_actions_on_the_fast_path_and_the_rest_as_bef
         env._parse_actions({**well_formed, "module_99": np.zeros(2)})
 
 
+@needs_compiled
 def test_compiled_torque_check_equals_the_python_reference():
     from mdc_env.sim.pybullet import _all_within
 
