@@ -192,15 +192,19 @@ def _algorithm_from_zip(path: Path) -> str | None:
     return parts[1] if len(parts) > 2 and parts[0] == "stable_baselines3" and parts[1] != "common" else None
 
 
+#: Why a saved model cannot be evaluated in an install without the ``train`` extra.
+NEEDS_TRAIN_EXTRA = "loading a saved model needs the train extra (torch, stable-baselines3): pip install '.[train]'"
+
+
 def load_sb3_model(path: str | Path) -> Any:
     """Load a saved SB3 model (PPO, A2C, SAC, TD3, DDPG) on the CPU, picking the class from the file."""
-    try:
-        import stable_baselines3 as sb3
-    except ImportError as err:  # pragma: no cover - depends on the install
-        raise SystemExit("loading a saved model needs stable-baselines3: pip install -e '.[train]'") from err
     path = Path(path)
     if not path.exists():
         raise SystemExit(f"no such model file: {path}")
+    try:
+        import stable_baselines3 as sb3
+    except ImportError as err:
+        raise SystemExit(NEEDS_TRAIN_EXTRA) from err
     classes = {"ppo": sb3.PPO, "a2c": sb3.A2C, "sac": sb3.SAC, "td3": sb3.TD3, "ddpg": sb3.DDPG}
     named = _algorithm_from_zip(path)
     order = [classes[named]] if named in classes else [sb3.PPO, sb3.A2C, sb3.SAC, sb3.TD3]
@@ -238,6 +242,8 @@ def make_policy(
     if name == "planner":
         return _planner(planner_time_budget_s)
     if name.endswith(".zip") or Path(name).exists():
+        if not Path(name).exists():  # before torch: a wrong path is the likelier mistake
+            raise SystemExit(f"no such model file: {name}")
         if torch_threads is not None:
             _set_torch_threads(torch_threads)
         return SB3Policy(load_sb3_model(name), name=Path(name).stem)
@@ -256,7 +262,10 @@ def _planner(time_budget_s: float) -> Any:
 
 
 def _set_torch_threads(count: int) -> None:
-    import torch
+    try:
+        import torch
+    except ImportError as err:
+        raise SystemExit(NEEDS_TRAIN_EXTRA) from err
 
     torch.set_num_threads(count)
 

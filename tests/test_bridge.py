@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
-from stable_baselines3 import PPO
 
-import mdc_env
-from training.bridge import ModuleVecEnv
-from training.features import ErrorFeaturesExtractor, with_error_features
+# The train extra (torch, stable-baselines3): without it the module skips.
+pytest.importorskip("torch")
+pytest.importorskip("stable_baselines3")
+
+import torch  # noqa: E402
+from stable_baselines3 import PPO  # noqa: E402
+
+import mdc_env  # noqa: E402
+from training.bridge import ModuleVecEnv  # noqa: E402
+from training.features import ErrorFeaturesExtractor, with_error_features  # noqa: E402
 
 REACH = {"scenario": "random_reach", "max_cycles": 6}
 

@@ -9,12 +9,15 @@ import pytest
 from baselines import evaluate, reproduce
 from baselines.cli import help_text
 
-train = pytest.importorskip("training.train")  # needs stable-baselines3
+
+def _train_parser() -> argparse.ArgumentParser:
+    return pytest.importorskip("training.train").build_parser()  # the train extra; mdc-eval's run without it
+
 
 PARSERS = {
     "mdc-eval": evaluate.build_parser,
     "mdc-eval reproduce": reproduce.build_parser,
-    "mdc-train": train.build_parser,
+    "mdc-train": _train_parser,
 }
 
 

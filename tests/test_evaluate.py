@@ -171,7 +171,7 @@ def _tiny_model(cls, obs_dim, act_dim, path):
 
 
 def test_an_untrained_decentralized_ppo_runs_through_the_cli(tmp_path):
-    from stable_baselines3 import PPO
+    PPO = pytest.importorskip("stable_baselines3").PPO
 
     path = _tiny_model(PPO, OBS_DIM, 2, tmp_path / "ppo.zip")
     model = load_sb3_model(path)
@@ -183,7 +183,7 @@ def test_an_untrained_decentralized_ppo_runs_through_the_cli(tmp_path):
 
 
 def test_a_decentralized_model_gets_each_modules_own_observation(tmp_path):
-    from stable_baselines3 import PPO
+    PPO = pytest.importorskip("stable_baselines3").PPO
 
     policy = SB3Policy(load_sb3_model(_tiny_model(PPO, OBS_DIM, 2, tmp_path / "ppo.zip")))
     assert policy.decentralized
@@ -194,7 +194,7 @@ def test_a_decentralized_model_gets_each_modules_own_observation(tmp_path):
 
 
 def test_a_centralized_sac_is_fed_the_global_state(tmp_path, make_env):
-    from stable_baselines3 import SAC
+    SAC = pytest.importorskip("stable_baselines3").SAC
 
     env = make_env(scenario="random_reach")
     path = _tiny_model(SAC, env.state_space.shape[0], 12, tmp_path / "sac.zip")
@@ -400,6 +400,14 @@ def test_bad_options_are_one_line_usage_errors(capsys, argv, named):
     _usage_error(capsys, argv, named)
 
 
+@pytest.mark.parametrize("missing", ["torch", "stable_baselines3"])
+def test_a_saved_model_without_the_train_extra_is_a_one_line_usage_error(capsys, tmp_path, monkeypatch, missing):
+    model = tmp_path / "model.zip"
+    model.write_bytes(b"PK")
+    monkeypatch.setitem(sys.modules, missing, None)  # importing it raises ImportError, as where it is absent
+    _usage_error(capsys, ["--policy", str(model)], "train extra", "pip install")
+
+
 # -- seeds files -------------------------------------------------------------------------------------------
 def test_seeds_file_runs_exactly_the_listed_seeds(tmp_path):
     verified = tmp_path / "verified.json"
@@ -562,7 +570,7 @@ def torch_threads():
 
 
 def test_a_saved_model_is_evaluated_with_one_torch_thread_unless_told(tmp_path, torch_threads):
-    from stable_baselines3 import PPO
+    PPO = pytest.importorskip("stable_baselines3").PPO
 
     path = _tiny_model(PPO, OBS_DIM, 2, tmp_path / "ppo.zip")
     args = ["--policy", str(path), "--max-cycles", "1", "--backend", "kinematic", "--no-picture"]

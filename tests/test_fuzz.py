@@ -11,14 +11,17 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
-import mdc_env
-from mdc_env import SIMULATION_MODULE, ArmSpec, ModuleSpec, Sphere
-from mdc_env.arm import MAX_LENGTH, MIN_LENGTH
-from mdc_env.env import OBS
-from mdc_env.scenarios import make_scenario
+pytest.importorskip("hypothesis")  # the dev extra
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+import mdc_env  # noqa: E402
+from mdc_env import SIMULATION_MODULE, ArmSpec, ModuleSpec, Sphere  # noqa: E402
+from mdc_env.arm import MAX_LENGTH, MIN_LENGTH  # noqa: E402
+from mdc_env.env import OBS  # noqa: E402
+from mdc_env.scenarios import make_scenario  # noqa: E402
 
 FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 SLOW = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -25,5 +25,6 @@ def test_mdc_eval_without_arguments_prints_a_result_line_and_writes_a_picture(tm
 
 
 def test_mdc_train_is_installed():
+    pytest.importorskip("stable_baselines3")  # mdc-train needs the train extra
     result = subprocess.run([_script("mdc-train"), "--help"], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0 and "--algo" in result.stdout

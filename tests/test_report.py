@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
+from importlib.metadata import version
 from pathlib import Path
 
 import gymnasium
 import numpy as np
 import pytest
-import torch
 import yaml
 
 from baselines.evaluate import make_policy, read_seeds_file
@@ -73,6 +73,7 @@ def test_verdict_says_plainly_when_the_policy_does_not_beat_mdc():
 
 
 def test_tiny_report_writes_markdown_json_and_curves(tmp_path):
+    pytest.importorskip("stable_baselines3")  # the shipped model
     keys = {"random_reach", "paper_reach", "random_failure", "modules_4", "random_lengths"}
     families = [f for f in report.default_families(2) if f.key in keys]
     curves = {"ppo_shared_random_reach": ROOT / "models" / "ppo_shared_random_reach_eval.csv"}
@@ -121,8 +122,10 @@ class _Spaces(gymnasium.Env):
 
 
 def _random_model(path: Path, entries: int, seed: int) -> Path:
-    """A randomly initialised PPO model observing ``entries`` per module, saved to ``path``."""
-    from stable_baselines3 import PPO
+    """A randomly initialised PPO model observing ``entries`` per module, saved to ``path``; the test
+    using it skips without the train extra."""
+    torch = pytest.importorskip("torch")
+    PPO = pytest.importorskip("stable_baselines3").PPO
 
     torch.set_num_threads(1)
     model = PPO("MlpPolicy", _Spaces(entries), seed=seed, n_steps=8, batch_size=8, device="cpu")
@@ -137,7 +140,7 @@ def _run_dir(root: Path, seed: int, entries: int, env_kwargs: dict, success: flo
     _random_model(run / "final_model.zip", entries, seed)
     hyperparams = {"env_kwargs": {**env_kwargs, "reward_weights": {"collision": 2.0}}, "eval_seed": 1_000_000}
     config = {"algo": "ppo", "env": "shared", "scenario": "blocking_bars", "seed": seed, "hyperparams": hyperparams}
-    (run / "config.yml").write_text(yaml.safe_dump({**config, "versions": {"torch": str(torch.__version__)}}))
+    (run / "config.yml").write_text(yaml.safe_dump({**config, "versions": {"torch": version("torch")}}))
     (run / "command.txt").write_text(f"mdc-train --algo ppo --scenario blocking_bars --seeds 0-1 # seed {seed}\n")
     summary = {"num_timesteps": 0, "wall_seconds": 1.0, "last_session_timesteps_per_second": 1.0}
     (run / "summary.json").write_text(json.dumps(summary))

@@ -10,12 +10,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from stable_baselines3.common.logger import Logger
 
-import mdc_env
-from training.bridge import ModuleVecEnv
-from training.callbacks import ComparisonEvalCallback, RewardTermsCallback
-from training.evaluation import EpisodeResult, run_module_episodes, summarize
+# The train extra (torch, stable-baselines3): without it the module skips.
+pytest.importorskip("torch")
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3.common.logger import Logger  # noqa: E402
+
+import mdc_env  # noqa: E402
+from training.bridge import ModuleVecEnv  # noqa: E402
+from training.callbacks import ComparisonEvalCallback, RewardTermsCallback  # noqa: E402
+from training.evaluation import EpisodeResult, run_module_episodes, summarize  # noqa: E402
 
 #: Seeds of ``blocking_bars`` where the DLS reference touches a bar (seed 11: three separate contacts).
 CONTACT_SEEDS = [6, 11]

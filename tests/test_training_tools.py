@@ -11,14 +11,19 @@ import shutil
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch
 import yaml
-from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import VecNormalize
 
-from training import curriculum
-from training import train as train_mod
-from training.sweep import parse_seeds
+# The train extra (torch, stable-baselines3): without it the module skips.
+pytest.importorskip("torch")
+pytest.importorskip("stable_baselines3")
+
+import torch  # noqa: E402
+from stable_baselines3 import PPO  # noqa: E402
+from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
+
+from training import curriculum  # noqa: E402
+from training import train as train_mod  # noqa: E402
+from training.sweep import parse_seeds  # noqa: E402
 
 pytest.importorskip("mdc_env.vector")
 
