@@ -193,7 +193,10 @@ def _algorithm_from_zip(path: Path) -> str | None:
 
 
 #: Why a saved model cannot be evaluated in an install without the ``train`` extra.
-NEEDS_TRAIN_EXTRA = "loading a saved model needs the train extra (torch, stable-baselines3): pip install '.[train]'"
+NEEDS_TRAIN_EXTRA = (
+    "loading a saved model needs the train extra (torch, stable-baselines3): "
+    "pip install 'mdc-env[train]' (in a checkout: pip install -e '.[train]')"
+)
 
 
 def load_sb3_model(path: str | Path) -> Any:
