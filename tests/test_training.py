@@ -379,3 +379,27 @@ def test_mixed_module_counts_train_one_policy(tmp_path, vec):
         assert [("episode" in info) for info in infos] == [True, False, False, True, False, False, False, False]
     finally:
         venv.close()
+
+
+def test_time_estimate_is_the_first_iteration_times_the_iterations_left(monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    from training import callbacks
+
+    clock = iter([100.0, 102.0, 110.0])
+    monkeypatch.setattr(callbacks.time, "perf_counter", lambda: next(clock))
+    estimate = callbacks.TimeEstimateCallback(total_timesteps=100_000, min_seconds=60)
+    estimate.model = SimpleNamespace(num_timesteps=0)
+    estimate._on_rollout_start()
+    estimate.model.num_timesteps = 1000  # one rollout and update in 2 s: 99 000 left take 198 s
+    estimate._on_rollout_start()
+    estimate.model.num_timesteps = 2000
+    estimate._on_rollout_start()  # said once only
+    assert estimate.estimate_s == pytest.approx(198.0)
+    out = capsys.readouterr().out
+    assert out.count("mdc-train:") == 1 and "≈ 3 min for the 99000 left" in out
+
+
+def test_no_time_estimate_for_a_run_shorter_than_a_minute(tmp_path, capsys):
+    _run(tmp_path, "--algo", "ppo", "--scenario", "random_reach", "--timesteps", "1500", *TINY)
+    assert "took" not in capsys.readouterr().out

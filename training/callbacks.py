@@ -55,6 +55,40 @@ class TqdmProgressCallback(BaseCallback):
             self.bar = None
 
 
+class TimeEstimateCallback(BaseCallback):
+    """Says once, after the first rollout and update, how long the rest of the run will take.
+
+    For runs without the progress bar (whose ETA says the same): the first iteration's wall time
+    times the iterations left, printed when that is at least ``min_seconds``. Periodic evaluations
+    come on top and are not in the estimate.
+    """
+
+    def __init__(self, total_timesteps: int, min_seconds: float = 60.0, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.total_timesteps = int(total_timesteps)
+        self.min_seconds = float(min_seconds)
+        self._started: tuple[float, int] | None = None
+        self.estimate_s: float | None = None
+
+    def _on_rollout_start(self) -> None:
+        now, done = time.perf_counter(), self.model.num_timesteps
+        if self._started is None:
+            self._started = (now, done)
+        elif self.estimate_s is None and done > self._started[1]:
+            seconds, samples = now - self._started[0], done - self._started[1]
+            left = max(self.total_timesteps - done, 0)
+            self.estimate_s = seconds * left / samples
+            if self.estimate_s >= self.min_seconds:
+                print(
+                    f"mdc-train: {samples} timesteps (one rollout and update) took {seconds:.1f} s: "
+                    f"≈ {self.estimate_s / 60:.0f} min for the {left} left, plus evaluations",
+                    flush=True,
+                )
+
+    def _on_step(self) -> bool:
+        return True
+
+
 class RewardTermsCallback(BaseCallback):
     """At every rollout end, log ``rollout/ep_<key>_mean`` for each extra numeric key of the episode infos.
 

@@ -61,7 +61,7 @@ from mdc_env.arguments import env_arguments
 from training import callbacks as training_callbacks
 from training import curriculum, sweep
 from training.bridge import ModuleVecEnv, default_start_method
-from training.callbacks import ComparisonEvalCallback, TqdmProgressCallback, mdc_evaluator
+from training.callbacks import ComparisonEvalCallback, TimeEstimateCallback, TqdmProgressCallback, mdc_evaluator
 from training.evaluation import run_gym_episodes, run_module_episodes, shared_actor
 from training.features import ErrorFeaturesExtractor
 from training.mixed import ConcatVecEnv
@@ -671,6 +671,8 @@ def _callbacks(
         callbacks.append(reward_terms())
     if progress:
         callbacks.append(TqdmProgressCallback(total))
+    else:  # the progress bar shows an ETA; without it, one line says how long the run will take
+        callbacks.append(TimeEstimateCallback(total))
     return callbacks
 
 
