@@ -51,6 +51,7 @@ def run_setting(
     """Train one setting for ``max_samples``; time rollouts and updates, note when ``TARGET_SUCCESS`` is first reached."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
 
     import mdc_env
     from training import train as train_mod
@@ -103,6 +104,7 @@ def run_setting(
                 reached["samples"] = float(self.num_timesteps)
                 reached["seconds"] = training_seconds()
 
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no /tmp/SB3-<date> folder
     model.learn(max_samples, callback=_Evaluate())
     train_seconds = training_seconds()
     final = summarize(run_module_episodes(eval_env, shared_actor(model), range(2_000_000, 2_000_100)))

@@ -32,6 +32,7 @@ def _job(backend: str, samples: int) -> int:
     """One PPO run; returns the module-samples it collected."""
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
 
     torch.set_num_threads(1)
     if backend == "kinematic":
@@ -45,6 +46,7 @@ def _job(backend: str, samples: int) -> int:
         venv = ModuleVecEnv({"scenario": "random_reach"}, num_arms=2)
         n_steps = 64
     model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=256, n_epochs=2, seed=0, device="cpu", verbose=0)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3 would make an empty /tmp/SB3-<date> folder
     model.learn(total_timesteps=samples)
     venv.close()
     return int(model.num_timesteps)

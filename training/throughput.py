@@ -23,6 +23,7 @@ from typing import Any
 
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 
 from training import train as train_mod
 
@@ -50,6 +51,7 @@ def measure(params: dict[str, Any], seconds: float) -> float:
     try:
         model = train_mod.make_model("ppo", venv, params, seed=0)
         stopper = _StopAfter(seconds)
+        model.set_logger(Logger(folder=None, output_formats=[]))  # no /tmp/SB3-<date> folder
         model.learn(10**12, callback=stopper)
         return model.num_timesteps / (time.perf_counter() - stopper.started)
     finally:
