@@ -785,26 +785,6 @@ def write_figures(traj: Trajectory, directory: str | Path, stem: str) -> list[Pa
     return paths
 
 
-def record_video(
-    policy: Any,
-    scenario: str,
-    seed: int,
-    path: str | Path,
-    frame_every: int = 1,
-    env_kwargs: Mapping | None = None,
-    size: tuple[int, int] = DEFAULT_VIDEO_SIZE,
-) -> tuple[Path, int]:
-    """Run one recorded episode and write it as a video of ``size`` (width, height) pixels playing in
-    real time (:func:`baselines.plotting.write_trajectory_video`); returns the path and the frame count."""
-    env = make_env(scenario, env_kwargs)
-    try:
-        result = run_episode(env, policy, seed, record=True)
-    finally:
-        env.close()
-    assert result.trajectory is not None
-    return write_trajectory_video(result.trajectory, path, frame_every, size)
-
-
 # -- command line ----------------------------------------------------------------------------------
 #: MDC flags: (argparse dest, MDCConfig field, flag).
 _MDC_OPTIONS = (

@@ -38,14 +38,13 @@ from baselines.evaluate import (
     _json_ready,
     aggregate,
     format_table,
-    record_video,
     run_episodes,
     table_row,
     write_figures,
 )
 from baselines.mdc import MDCConfig, MDCController
 from baselines.obstacle_benchmark import obstacle_section
-from baselines.plotting import plot_summary
+from baselines.plotting import DEFAULT_VIDEO_SIZE, plot_summary, write_trajectory_video
 from baselines.reference import DLSController
 
 __all__ = ["MDC_VARIANTS", "build_parser", "reproduce_command"]
@@ -73,23 +72,28 @@ GROWTH_SWEEP = (1.0, 1.2)
 def _paper_section(out: Path, log) -> tuple[str, list[dict[str, Any]]]:
     rows, records = [], []
 
-    def run(label: str, policy: Any, scenario: str, figures: str | None = None) -> None:
-        """One seed-0 episode: its table row and record, and its figures under the stem ``figures``."""
+    def run(label: str, policy: Any, scenario: str, figures: str | None = None, video: bool = False) -> None:
+        """One seed-0 episode: its table row and record, its figures under the stem ``figures`` and, with
+        ``video``, ``<figures>.gif`` drawn from the same recorded episode."""
         results = run_episodes(policy, scenario, 1, 0, label=label, record_first=figures is not None)
         rows.append(table_row(label, scenario, aggregate(results)))
         records.append(_record(label, scenario, results))
         if figures is not None:
-            assert results[0].trajectory is not None
-            for path in write_figures(results[0].trajectory, out, figures):
+            traj = results[0].trajectory
+            assert traj is not None
+            for path in write_figures(traj, out, figures):
                 log(f"wrote {path}")
+            if video:
+                path, count = write_trajectory_video(traj, out / f"{figures}.gif", 2, DEFAULT_VIDEO_SIZE)
+                log(f"wrote {path} ({count} frames)")
 
     for scenario in PAPER_SCENARIOS:
-        run("mdc", MDCController(), scenario, f"mdc_{scenario}")
+        run("mdc", MDCController(), scenario, f"mdc_{scenario}", video=scenario == "paper_two_bars")
     for label, config in MDC_VARIANTS:
         if config == MDCConfig():
             continue  # the default is the paper_two_bars row above
-        figures = "mdc-chain_paper_two_bars" if config.avoidance == "chain" else None
-        run(label, MDCController(config), "paper_two_bars", figures)
+        chain = config.avoidance == "chain"
+        run(label, MDCController(config), "paper_two_bars", "mdc-chain_paper_two_bars" if chain else None, video=chain)
     for label, policy in (("dls", DLSController()),):
         for scenario in PAPER_SCENARIOS:
             run(label, policy, scenario)
@@ -102,9 +106,6 @@ def _paper_section(out: Path, log) -> tuple[str, list[dict[str, Any]]]:
         traj = run_episodes(MDCController(config), "blocking_bars", 1, 0, label=stem, record_first=True)[0].trajectory
         assert traj is not None
         log(f"wrote {plot_summary(traj, out / f'{stem}_blocking_bars_seed0.png')}")
-    for stem, policy in (("mdc", MDCController()), ("mdc-chain", MDCController(avoidance="chain"))):
-        video, count = record_video(policy, "paper_two_bars", 0, out / f"{stem}_paper_two_bars.gif", frame_every=2)
-        log(f"wrote {video} ({count} frames)")
     run("mdc", MDCController(), "paper_two_bars_clear", "mdc_paper_two_bars_clear")
     return format_table(rows, markdown=True), records
 
