@@ -92,7 +92,8 @@ def _steps(args: argparse.Namespace, budget: Budget) -> list[tuple[str, list[str
     return steps
 
 
-def _done(module: str, argv: list[str], marker: Path, seeds: list[int]) -> bool:
+def _done(module: str, marker: Path, seeds: list[int]) -> bool:
+    """Whether a step's output exists: its marker file, and for a sweep every seed in its summary."""
     if module != "training.train":
         return marker.is_file()
     if not marker.is_file():
@@ -118,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.out / "commands.txt"
     for module, argv, marker in _steps(args, budget):
-        if _done(module, argv, marker, seeds):
+        if _done(module, marker, seeds):
             print(f"avoidance_study: done already: {_command(module, argv)}", flush=True)
             continue
         if module == "training.train" and (marker.parent / "sweep.yml").is_file():
