@@ -35,14 +35,11 @@ TARGET_SUCCESS = 0.95
 
 
 def _parse_setting(text: str) -> tuple[str, dict[str, Any]]:
-    import yaml
+    """``"e2:n_epochs=2,gamma=0.9"`` → ``("e2", {"n_epochs": 2, "gamma": 0.9})``, values as ``--params`` parses them."""
+    from training.train import parse_assignments
 
     name, _, body = text.partition(":")
-    params: dict[str, Any] = {}
-    for item in filter(None, body.split(",")):
-        key, _, raw = item.partition("=")
-        params[key.strip()] = yaml.safe_load(raw)
-    return name, params
+    return name, parse_assignments([item for item in body.split(",") if item])
 
 
 def run_setting(
