@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
@@ -60,7 +59,7 @@ from mdc_env.bounds import REFERENCE_LIMITS, ObservationLimits
 from mdc_env.core import OBS, OBS_DIM, ArmConstants, Readings, observation_matrix
 from mdc_env.kinematics import module_rotation
 from mdc_env.messages import NEIGHBOUR, NEIGHBOUR_DIM
-from mdc_env.sensors import Measurement, SensorsConfig, from_fields, measure
+from mdc_env.sensors import Measurement, SensorsConfig, draw_noise, from_fields, measure
 
 __all__ = [
     "AGE_FIELDS",
@@ -189,25 +188,82 @@ def noise_generator(env_generator: np.random.Generator) -> np.random.Generator:
 
 # -- the chain -----------------------------------------------------------------------------------------
 @dataclass
-class _Held:
-    """What one module holds from one neighbour: points in its own frame, stamps in control steps."""
+class _Chain:
+    """The links of ``B`` arms: what every module holds, and the messages in flight on every link.
 
-    goal: np.ndarray  # (6,) ^iP_a, ^iP_d (down direction only)
-    goal_stamp: int
-    blocks: np.ndarray  # (k, 9) neighbour readings, block layout of mdc_env.messages
-    stamps: np.ndarray  # (k,) int, the step each reading was measured
+    Points are in the holder's frame, stamps in control steps since the arm's reset. A link carries one
+    message per step and delivers it ``L = latency_steps`` steps later, so each is a ring of ``L + 1``
+    slots (bounded by the latency, as the links of a real chain); ``sent`` marks the slots holding a
+    message (none in the first ``L`` steps of the warm-up).
+    """
+
+    step: np.ndarray  # (B,) this step
+    goal: np.ndarray  # (B, N, 6) ^iP_a, ^iP_d held from the module towards the end effector
+    goal_stamp: np.ndarray  # (B, N)
+    down_blocks: np.ndarray  # (B, N, k, 9) readings of modules +1 … +k
+    down_stamps: np.ndarray  # (B, N, k)
+    up_blocks: np.ndarray  # (B, N, k, 9) readings of modules −1 … −k
+    up_stamps: np.ndarray  # (B, N, k)
+    # Towards the base: the message sender j sent, slot by slot: (B, L + 1, N, …).
+    down_goal: np.ndarray
+    down_goal_stamp: np.ndarray
+    down_sent_blocks: np.ndarray
+    down_sent_stamps: np.ndarray
+    down_angles: np.ndarray
+    down_lost: np.ndarray
+    # Towards the end effector.
+    up_sent_blocks: np.ndarray
+    up_sent_stamps: np.ndarray
+    up_lost: np.ndarray
+    sent: np.ndarray  # (B, L + 1) the slot holds a message (the same for every link of an arm)
+
+    @classmethod
+    def empty(cls, b: int, n: int, k: int, latency: int) -> _Chain:
+        s = latency + 1
+        zeros, ints = np.zeros, np.int64
+        return cls(
+            step=zeros(b, dtype=ints),
+            goal=zeros((b, n, 6)),
+            goal_stamp=zeros((b, n), dtype=ints),
+            down_blocks=zeros((b, n, k, NEIGHBOUR_DIM)),
+            down_stamps=zeros((b, n, k), dtype=ints),
+            up_blocks=zeros((b, n, k, NEIGHBOUR_DIM)),
+            up_stamps=zeros((b, n, k), dtype=ints),
+            down_goal=zeros((b, s, n, 6)),
+            down_goal_stamp=zeros((b, s, n), dtype=ints),
+            down_sent_blocks=zeros((b, s, n, k, NEIGHBOUR_DIM)),
+            down_sent_stamps=zeros((b, s, n, k), dtype=ints),
+            down_angles=zeros((b, s, n, 2)),
+            down_lost=zeros((b, s, n), dtype=bool),
+            up_sent_blocks=zeros((b, s, n, k, NEIGHBOUR_DIM)),
+            up_sent_stamps=zeros((b, s, n, k), dtype=ints),
+            up_lost=zeros((b, s, n), dtype=bool),
+            sent=zeros((b, s), dtype=bool),
+        )
+
+    def put(self, rows: np.ndarray, other: _Chain) -> None:
+        """Arms ``rows`` take ``other``'s state (one arm of ``other`` per row)."""
+        for name, value in vars(other).items():
+            getattr(self, name)[rows] = value
 
 
 class ChainObserver:
-    """Builds one arm's observations from measurements passed along the chain (module docstring).
+    """Builds the observations of ``B`` arms from measurements passed along each chain (module docstring).
 
-    ``comms=None`` is an ideal link (no delay, no loss, no quantisation, no ages): what the env uses
-    when only sensor models are on. Call :meth:`reset` after each env reset, then :meth:`observe` once
-    per reset and step, in order.
+    ``comms=None`` is an ideal link (no delay, no loss, no quantisation, no ages): what the envs use
+    when only sensor models are on. :meth:`reset` starts the episodes of some arms and returns their
+    first observations; :meth:`observe` then advances every arm by one control step. Each arm draws
+    its noise from its own generator, and every computation is elementwise per arm, so an arm's
+    observations are bitwise the same whatever batch it is computed in.
     """
 
     def __init__(
-        self, comms: CommsConfig | None, sensors: SensorsConfig | None, hops: int, constants: ArmConstants
+        self,
+        comms: CommsConfig | None,
+        sensors: SensorsConfig | None,
+        hops: int,
+        constants: ArmConstants,
+        num_arms: int = 1,
     ) -> None:
         self.comms = comms
         self.sensors = sensors
@@ -217,110 +273,147 @@ class ChainObserver:
         self._dropout = comms.dropout if comms is not None else 0.0
         self._quantum = comms.quantisation_m if comms is not None else None
         self.ages_observed = comms is not None and comms.observe_age
-        self._step = 0
+        n = constants.num_modules
+        self._chain = _Chain.empty(num_arms, n, self.hops, self._latency)
+        self._rngs: list[np.random.Generator | None] = [None] * num_arms
+        self._offsets = np.zeros((n, 3))  # (0, 0, l_i): module i's tip in its own frame
+        self._offsets[:, 2] = constants.lengths
 
     # -- per episode ------------------------------------------------------------------------------
-    def reset(self, readings: Readings, goal: np.ndarray, rng: np.random.Generator) -> None:
-        """Start an episode at ``readings``: links in the steady state of the still start pose."""
-        n, k = self.constants.num_modules, self.hops
-        self._rng = rng
-        self._down = [
-            _Held(np.zeros(6), 0, np.zeros((k, NEIGHBOUR_DIM)), np.zeros(k, dtype=np.int64)) for _ in range(n)
-        ]
-        self._up = [_Held(np.zeros(6), 0, np.zeros((k, NEIGHBOUR_DIM)), np.zeros(k, dtype=np.int64)) for _ in range(n)]
-        # Links j → j−1 (index j) and j → j+1 (index j): messages in flight with their delivery step.
-        self._down_links: list[deque] = [deque() for _ in range(n)]
-        self._up_links: list[deque] = [deque() for _ in range(n)]
+    def reset(
+        self,
+        readings: Readings,
+        goal: np.ndarray,
+        healthy: np.ndarray,
+        control_dt: float,
+        rngs: list[np.random.Generator],
+        rows: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Start the episodes of arms ``rows`` (all by default) at ``readings``, ``goal`` and ``healthy``
+        (those arms' rows only), with the links in the steady state of the still start pose; returns their
+        first observations ``(len(rows), N, D)``. ``rngs`` are those arms' noise generators."""
+        b = readings.angles.shape[0]
+        chain = _Chain.empty(b, self.constants.num_modules, self.hops, self._latency)
         # Warm up without noise or loss on the start pose's exact readings until every message in
         # flight and every held reading is what the still arm would have sent.
-        exact = measure(readings, goal, self.constants, None, rng)
-        warm_up = max(n - 1, k) * self._latency + 1
-        for step in range(-warm_up, 0):
-            self._exchange(exact, step, lossless=True)
+        exact = measure(readings, goal, self.constants, None, None)
+        warm_up = max(self.constants.num_modules - 1, self.hops) * self._latency + 1
+        chain.step[:] = -warm_up
+        for _ in range(warm_up):
+            self._exchange(chain, exact, None)
+            chain.step += 1
+        out = self._advance(chain, readings, goal, healthy, control_dt, rngs)
+        if rows is None:
+            self._chain, self._rngs = chain, list(rngs)
+        else:
+            self._chain.put(rows, chain)
+            for row, rng in zip(rows, rngs, strict=True):
+                self._rngs[row] = rng
+        return out
 
     def observe(self, readings: Readings, goal: np.ndarray, healthy: np.ndarray, control_dt: float) -> np.ndarray:
-        """This step's observation matrix ``(N, D)`` float32: measure, exchange messages, assemble."""
-        measurement = measure(readings, goal, self.constants, self.sensors, self._rng)
-        self._exchange(measurement, self._step, lossless=False)
-        out = self._assemble(readings, goal, healthy, measurement, control_dt)
-        self._step += 1
+        """This step's observations ``(B, N, D)`` float32 of every arm: measure, exchange messages, assemble."""
+        return self._advance(self._chain, readings, goal, healthy, control_dt, self._rngs)
+
+    def _advance(
+        self,
+        chain: _Chain,
+        readings: Readings,
+        goal: np.ndarray,
+        healthy: np.ndarray,
+        control_dt: float,
+        rngs: list,
+    ) -> np.ndarray:
+        noise = draw_noise(rngs, self.constants.num_modules, self.sensors, self._dropout > 0.0)
+        measurement = measure(readings, goal, self.constants, self.sensors, noise)
+        self._exchange(chain, measurement, noise.dropout)
+        out = self._assemble(chain, readings, goal, healthy, measurement, control_dt)
+        chain.step += 1
         return out
 
     # -- messages ---------------------------------------------------------------------------------
-    def _exchange(self, m: Measurement, step: int, lossless: bool) -> None:
-        """One control step of both directions: every module sends, every due message is delivered."""
-        n, c = self.constants.num_modules, self.constants
+    def _exchange(self, chain: _Chain, m: Measurement, dropout: np.ndarray | None) -> None:
+        """One control step of both directions on every arm of ``chain``: every module sends, every due
+        message is delivered (with no latency a message sent now is delivered now)."""
+        n, k = self.constants.num_modules, self.hops
+        arms = np.arange(chain.step.shape[0])
+        slots = self._latency + 1
+        write = chain.step % slots  # this step's message
+        due = (chain.step + 1) % slots  # the message sent L steps ago (this one when L = 0)
+        chain.sent[arms, write] = True
+        delivered = chain.sent[arms, due]  # (B,) the link has carried a message that long
+        lost = dropout < self._dropout if dropout is not None else np.zeros((arms.size, 2, n), dtype=bool)
         own = self._own_blocks(m)
-        lost = np.zeros((2, n), dtype=bool)
-        if not lossless and self._dropout > 0.0:
-            lost = self._rng.random((2, n)) < self._dropout
-        # Towards the base, from the end effector down (with no latency a message sent now is delivered now).
+        # Towards the base, from the end effector down.
         for j in range(n - 1, 0, -1):
-            held = self._down[j]
             if j == n - 1:
-                tip = np.array([0.0, 0.0, c.lengths[j]])
-                goal, goal_stamp = np.concatenate([tip, tip + m.goal_from_end_effector]), step
+                tip = self._offsets[j]
+                goal = np.concatenate([np.broadcast_to(tip, (arms.size, 3)), tip + m.goal_from_end_effector], axis=1)
+                goal_stamp = chain.step
             else:
-                goal, goal_stamp = held.goal, held.goal_stamp
-            blocks, stamps = self._forwarded(own[j], step, held)
-            message = (self._quantised(goal), goal_stamp, self._quantised_blocks(blocks), stamps, m.angles[j].copy())
-            self._send(
-                self._down_links[j], message, step, bool(lost[0, j]), lambda msg, j=j: self._deliver_down(j, msg)
-            )
-        # Towards the end effector, from the base up.
+                goal, goal_stamp = chain.goal[:, j], chain.goal_stamp[:, j]
+            blocks, stamps = self._forwarded(own[:, j], chain.step, chain.down_blocks[:, j], chain.down_stamps[:, j])
+            chain.down_goal[arms, write, j] = self._quantised(goal)
+            chain.down_goal_stamp[arms, write, j] = goal_stamp
+            chain.down_sent_blocks[arms, write, j] = self._quantised_blocks(blocks)
+            chain.down_sent_stamps[arms, write, j] = stamps
+            chain.down_angles[arms, write, j] = m.angles[:, j]
+            chain.down_lost[arms, write, j] = lost[:, 0, j]
+            arrives = delivered & ~chain.down_lost[arms, due, j]
+            if arrives.any():
+                self._deliver_down(chain, j, arms[arrives], due[arrives])
+        # Towards the end effector, from the base up (only neighbour readings travel this way).
+        if not k:
+            return
         for j in range(n - 1):
-            blocks, stamps = self._forwarded(own[j], step, self._up[j])
-            message = (self._quantised_blocks(blocks), stamps, float(c.lengths[j]))
-            self._send(
-                self._up_links[j], message, step, bool(lost[1, j]), lambda msg, j=j: self._deliver_up(j, msg, m.angles)
-            )
+            blocks, stamps = self._forwarded(own[:, j], chain.step, chain.up_blocks[:, j], chain.up_stamps[:, j])
+            chain.up_sent_blocks[arms, write, j] = self._quantised_blocks(blocks)
+            chain.up_sent_stamps[arms, write, j] = stamps
+            chain.up_lost[arms, write, j] = lost[:, 1, j]
+            arrives = delivered & ~chain.up_lost[arms, due, j]
+            if arrives.any():
+                # The receiver maps with its own angles, as its encoders read them now, and the sender's length.
+                receivers = arms[arrives]
+                rotation = module_rotation(m.angles[receivers, j + 1])
+                sent = chain.up_sent_blocks[receivers, due[arrives], j]
+                chain.up_blocks[receivers, j + 1] = _map_blocks(sent, rotation, self._offsets[j], inverse=True)
+                chain.up_stamps[receivers, j + 1] = chain.up_sent_stamps[receivers, due[arrives], j]
 
-    def _send(self, link: deque, message: tuple, step: int, lost: bool, deliver) -> None:
-        link.append((step + self._latency, lost, message))
-        while link and link[0][0] <= step:
-            _, dropped, due = link.popleft()
-            if not dropped:
-                deliver(due)
+    def _deliver_down(self, chain: _Chain, sender: int, arms: np.ndarray, slots: np.ndarray) -> None:
+        """Module ``sender − 1`` of ``arms`` receives what ``sender`` sent at ``slots``, mapped into its frame."""
+        receiver = sender - 1
+        rotation = module_rotation(chain.down_angles[arms, slots, sender])
+        offset = self._offsets[receiver]
+        goal = chain.down_goal[arms, slots, sender].reshape(-1, 2, 3)
+        chain.goal[arms, receiver] = (_rotate(rotation, goal) + offset).reshape(-1, 6)
+        chain.goal_stamp[arms, receiver] = chain.down_goal_stamp[arms, slots, sender]
+        chain.down_blocks[arms, receiver] = _map_blocks(
+            chain.down_sent_blocks[arms, slots, sender], rotation, offset, inverse=False
+        )
+        chain.down_stamps[arms, receiver] = chain.down_sent_stamps[arms, slots, sender]
 
-    def _forwarded(self, own: np.ndarray, step: int, held: _Held) -> tuple[np.ndarray, np.ndarray]:
-        """The readings a module sends on: its own, then the ``k − 1`` nearest it holds."""
+    def _forwarded(
+        self, own: np.ndarray, step: np.ndarray, blocks: np.ndarray, stamps: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The readings a module sends on: its own ``(B, 9)``, then the ``k − 1`` nearest it holds."""
         k = self.hops
         if k == 0:
-            return np.zeros((0, NEIGHBOUR_DIM)), np.zeros(0, dtype=np.int64)
-        blocks = np.concatenate([own[None], held.blocks[: k - 1]])
-        stamps = np.concatenate([[step], held.stamps[: k - 1]]).astype(np.int64)
-        return blocks, stamps
-
-    def _deliver_down(self, sender: int, message: tuple) -> None:
-        goal, goal_stamp, blocks, stamps, angles = message
-        receiver = self._down[sender - 1]
-        rotation = module_rotation(angles)
-        offset = np.array([0.0, 0.0, self.constants.lengths[sender - 1]])
-        receiver.goal = np.concatenate([rotation @ goal[:3] + offset, rotation @ goal[3:] + offset])
-        receiver.goal_stamp = goal_stamp
-        receiver.blocks = _map_blocks(blocks, rotation, offset, inverse=False)
-        receiver.stamps = stamps
-
-    def _deliver_up(self, sender: int, message: tuple, angles: np.ndarray) -> None:
-        blocks, stamps, sender_length = message
-        receiver = self._up[sender + 1]
-        rotation = module_rotation(angles[sender + 1])  # the receiver's own angles, as its encoders read them
-        receiver.blocks = _map_blocks(blocks, rotation, np.array([0.0, 0.0, sender_length]), inverse=True)
-        receiver.stamps = stamps
+            return blocks, stamps  # (B, 0, 9) and (B, 0): nothing to forward
+        forwarded = np.concatenate([own[:, None], blocks[:, : k - 1]], axis=1)
+        forwarded_stamps = np.concatenate([step[:, None], stamps[:, : k - 1]], axis=1)
+        return forwarded, forwarded_stamps
 
     def _own_blocks(self, m: Measurement) -> np.ndarray:
-        """``(N, 9)``: every module's own reading in its own frame, as a neighbour block."""
-        n = self.constants.num_modules
-        blocks = np.zeros((n, NEIGHBOUR_DIM))
-        fires = m.proximity
-        blocks[:, NEIGHBOUR["present"]] = 1.0
-        blocks[:, NEIGHBOUR["proximity"]] = fires[:, None]
-        along = np.minimum(np.maximum(m.obstacle_point[:, 2], 0.0), self.constants.lengths)
-        arm = np.zeros((n, 3))
-        arm[:, 2] = along
-        blocks[:, NEIGHBOUR["arm_point"]] = np.where(fires[:, None], arm, 0.0)
-        blocks[:, NEIGHBOUR["obstacle_point"]] = np.where(fires[:, None], m.obstacle_point, 0.0)
-        blocks[:, NEIGHBOUR["obstacle_distance"]] = m.obstacle_distance[:, None]
+        """``(B, N, 9)``: every module's own reading in its own frame, as a neighbour block."""
+        fires = m.proximity[..., None]
+        blocks = np.zeros((*m.proximity.shape, NEIGHBOUR_DIM))
+        blocks[..., NEIGHBOUR["present"]] = 1.0
+        blocks[..., NEIGHBOUR["proximity"]] = fires
+        arm = np.zeros(m.obstacle_point.shape)
+        arm[..., 2] = np.minimum(np.maximum(m.obstacle_point[..., 2], 0.0), self.constants.lengths)
+        blocks[..., NEIGHBOUR["arm_point"]] = np.where(fires, arm, 0.0)
+        blocks[..., NEIGHBOUR["obstacle_point"]] = np.where(fires, m.obstacle_point, 0.0)
+        blocks[..., NEIGHBOUR["obstacle_distance"]] = m.obstacle_distance[..., None]
         return blocks
 
     def _quantised(self, values: np.ndarray) -> np.ndarray:
@@ -333,57 +426,76 @@ class ChainObserver:
             return blocks
         out = blocks.copy()
         lengths = slice(NEIGHBOUR["arm_point"].start, NEIGHBOUR["obstacle_distance"].stop)
-        out[:, lengths] = np.round(blocks[:, lengths] / q) * q
+        out[..., lengths] = np.round(blocks[..., lengths] / q) * q
         return out
 
     # -- the observation ----------------------------------------------------------------------------
     def _assemble(
-        self, readings: Readings, goal: np.ndarray, healthy: np.ndarray, m: Measurement, control_dt: float
+        self,
+        chain: _Chain,
+        readings: Readings,
+        goal: np.ndarray,
+        healthy: np.ndarray,
+        m: Measurement,
+        control_dt: float,
     ) -> np.ndarray:
-        n, k, step = self.constants.num_modules, self.hops, self._step
-        base = observation_matrix(readings, goal, healthy, self.constants)[0].astype(float)
-        tip = np.array([0.0, 0.0, self.constants.lengths[n - 1]])
-        goal_info = np.array([held.goal for held in self._down])
-        goal_info[n - 1] = np.concatenate([tip, tip + m.goal_from_end_effector])
-        goal_stamps = np.array([held.goal_stamp for held in self._down], dtype=np.int64)
-        goal_stamps[n - 1] = step
-        base[:, 0:6] = goal_info
-        base[:, OBS["joint_angles"]] = _wrapped(m.angles)
-        base[:, OBS["proximity"]] = m.proximity[:, None]
-        base[:, OBS["obstacle_point"]] = np.where(m.proximity[:, None], m.obstacle_point, 0.0)
-        base[:, OBS["obstacle_distance"]] = m.obstacle_distance[:, None]
+        n, k = self.constants.num_modules, self.hops
+        step = chain.step
+        base = observation_matrix(readings, goal, healthy, self.constants).astype(float)
+        goal_info = chain.goal.copy()
+        tip = self._offsets[n - 1]
+        goal_info[:, n - 1, :3] = tip
+        goal_info[:, n - 1, 3:] = tip + m.goal_from_end_effector
+        goal_stamps = chain.goal_stamp.copy()
+        goal_stamps[:, n - 1] = step
+        fires = m.proximity[..., None]
+        base[..., 0:6] = goal_info
+        base[..., OBS["joint_angles"]] = _wrapped(m.angles)
+        base[..., OBS["proximity"]] = fires
+        base[..., OBS["obstacle_point"]] = np.where(fires, m.obstacle_point, 0.0)
+        base[..., OBS["obstacle_distance"]] = m.obstacle_distance[..., None]
         parts = [base]
+        b = step.shape[0]
+        blocks = np.concatenate([chain.down_blocks, chain.up_blocks], axis=2)  # (B, N, 2k, 9): +1 … +k, −1 … −k
         if k:
-            blocks = np.concatenate(
-                [np.array([held.blocks for held in self._down]), np.array([held.blocks for held in self._up])], axis=1
-            )  # (N, 2k, 9): +1 … +k, then −1 … −k
-            parts.append(blocks.reshape(n, 2 * k * NEIGHBOUR_DIM))
+            parts.append(blocks.reshape(b, n, 2 * k * NEIGHBOUR_DIM))
         if self.ages_observed:
-            block_stamps = np.concatenate(
-                [np.array([held.stamps for held in self._down]), np.array([held.stamps for held in self._up])], axis=1
-            ).reshape(n, 2 * k)
-            present = blocks[..., NEIGHBOUR["present"]][..., 0] > 0.5 if k else np.zeros((n, 0), dtype=bool)
-            ages = np.concatenate([(step - goal_stamps)[:, None], np.where(present, step - block_stamps, 0)], axis=1)
+            block_stamps = np.concatenate([chain.down_stamps, chain.up_stamps], axis=2)
+            present = blocks[..., NEIGHBOUR["present"].start] > 0.5
+            ages = np.concatenate(
+                [(step[:, None] - goal_stamps)[..., None], np.where(present, step[:, None, None] - block_stamps, 0)],
+                axis=2,
+            )
             parts.append(np.minimum(ages * control_dt, MAX_AGE_S))
-        return np.concatenate(parts, axis=1).astype(np.float32)
+        return np.concatenate(parts, axis=2).astype(np.float32)
+
+
+def _rotate(rotations: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``R p`` for ``(B, 3, 3)`` rotations and ``(B, P, 3)`` points, elementwise (batch-independent rounding)."""
+    r = rotations[:, None]
+    return points[..., 0:1] * r[..., :, 0] + points[..., 1:2] * r[..., :, 1] + points[..., 2:3] * r[..., :, 2]
+
+
+def _rotate_back(rotations: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``Rᵀ p`` for ``(B, 3, 3)`` rotations and ``(B, P, 3)`` points, elementwise."""
+    r = rotations[:, None]
+    return points[..., 0:1] * r[..., 0, :] + points[..., 1:2] * r[..., 1, :] + points[..., 2:3] * r[..., 2, :]
 
 
 def _map_blocks(blocks: np.ndarray, rotation: np.ndarray, offset: np.ndarray, inverse: bool) -> np.ndarray:
-    """Neighbour blocks' points into the receiver's frame: ``R p + o`` or, ``inverse``, ``Rᵀ (p − o)``;
-    idle blocks keep their zero points."""
+    """Neighbour blocks ``(B, k, 9)``' points into the receiver's frame: ``R p + o`` or, ``inverse``,
+    ``Rᵀ (p − o)``; idle blocks keep their zero points."""
     out = blocks.copy()
-    if not len(blocks):
+    if not blocks.shape[1]:
         return out
-    fires = blocks[:, NEIGHBOUR["proximity"]][:, 0] > 0.5
+    fires = blocks[..., NEIGHBOUR["proximity"].start, None] > 0.5
     for name in ("arm_point", "obstacle_point"):
-        points = blocks[:, NEIGHBOUR[name]]
-        mapped = (points - offset) @ rotation if inverse else points @ rotation.T + offset
-        out[:, NEIGHBOUR[name]] = np.where(fires[:, None], mapped, 0.0)
+        points = blocks[..., NEIGHBOUR[name]]
+        mapped = _rotate_back(rotation, points - offset) if inverse else _rotate(rotation, points) + offset
+        out[..., NEIGHBOUR[name]] = np.where(fires, mapped, 0.0)
     return out
 
 
 def _wrapped(angles: np.ndarray) -> np.ndarray:
     """Angles wrapped into [−π, π], as the exact observation wraps them."""
-    if np.abs(angles).max(initial=0.0) <= np.pi:
-        return angles
     return np.where(np.abs(angles) > np.pi, np.remainder(angles + np.pi, 2 * np.pi) - np.pi, angles)

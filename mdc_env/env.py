@@ -470,14 +470,16 @@ class ModularArmEnv(ParallelEnv):
     def sensors(self, value: SensorsConfig | Mapping[str, Any] | None) -> None:
         self._sensors = parse_sensors(value)
 
-    def _start_observer(self) -> None:
-        """At reset: the chain of module processors for this episode, or none when every model is off."""
+    def _start_observer(self) -> np.ndarray | None:
+        """At reset: the chain of module processors for this episode and its first ``(1, N, D)``
+        observations, or none when every model is off."""
         if self._comms is None and self._sensors is None:
             self._observer = None
-            return
+            return None
         self._observer = ChainObserver(self._comms, self._sensors, self.neighbour_hops, self._constants)
         assert self._readings is not None
-        self._observer.reset(self._readings, self._goal, noise_generator(self.np_random))
+        rngs = [noise_generator(self.np_random)]
+        return self._observer.reset(self._readings, self._goal, self._healthy[None], self.control_dt, rngs)
 
     # -- PettingZoo API ---------------------------------------------------------------
     # Both return the same object every call (PettingZoo requires it); no method cache,
@@ -545,8 +547,7 @@ class ModularArmEnv(ParallelEnv):
         self._update_health(0.0)
         self.agents = list(self.possible_agents)
         self._readings = self._read()
-        self._start_observer()
-        return self._observations(), self._infos(_NO_REWARD)
+        return self._observations(self._start_observer()), self._infos(_NO_REWARD)
 
     def _apply_options(self, episode: Episode, options: Mapping[str, Any] | None) -> Episode:
         if options is None:
@@ -682,13 +683,16 @@ class ModularArmEnv(ParallelEnv):
         pose = self._sim.pose if self._sim_has_pose else None
         return self._workspace.read(angles[None], velocities[None], contacts[None], pose)
 
-    def _observations(self) -> dict[str, np.ndarray]:
+    def _observations(self, first: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Every agent's observation; ``first``: the chain's at reset (the models on)."""
         assert self._readings is not None
         if self._observer is not None:  # messages along the chain and measured sensors (mdc_env.comms)
-            matrix = self._observer.observe(self._readings, self._goal, self._healthy[None], self.control_dt)
+            if first is None:
+                first = self._observer.observe(self._readings, self._goal, self._healthy[None], self.control_dt)
             # A very noisy camera can report a goal beyond any the env accepts: the processors saturate
             # at the observation bounds (without the models every reading lies inside them already).
             space = self._observation_space
+            matrix = first[0]
             np.clip(matrix, space.low, space.high, out=matrix)
             return {agent: row.copy() for agent, row in zip(self.possible_agents, matrix, strict=True)}
         if not self.neighbour_hops:

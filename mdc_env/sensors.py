@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -56,8 +56,11 @@ __all__ = [
     "ProximitySensor",
     "SensorsConfig",
     "Measurement",
+    "Noise",
+    "draw_noise",
     "parse_sensors",
     "measure",
+    "rotate_back",
 ]
 
 
@@ -106,16 +109,20 @@ class StereoCamera:
     def measure(self, vector: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """A noisy measurement of ``vector`` ``(3,)`` (m, camera to goal): range noise along the line of
         sight, bearing noise across it."""
-        distance = math.sqrt(float(vector @ vector))
-        if distance < 1e-12:
-            rng.standard_normal(4)  # the same draws every step, whatever the geometry
-            return vector.copy()
-        direction = vector / distance
-        draws = rng.standard_normal(4)
-        across = draws[:3] * self.bearing_error(distance)
-        across -= (across @ direction) * direction
-        along = draws[3] * self.range_error(distance)
-        return vector + across + along * direction
+        return self.measure_many(np.asarray(vector, dtype=float)[None], rng.standard_normal(4)[None])[0]
+
+    def measure_many(self, vectors: np.ndarray, draws: np.ndarray) -> np.ndarray:
+        """:meth:`measure` of ``B`` vectors ``(B, 3)`` (m) from ``B`` rows of four standard normal ``draws``
+        (three across the line of sight, one along it); a vector of length 0 is reported exactly."""
+        distance = np.sqrt((vectors * vectors).sum(axis=1))
+        degenerate = distance < 1e-12
+        safe = np.where(degenerate, 1.0, distance)
+        direction = vectors / safe[:, None]
+        across = draws[:, :3] * self.bearing_error(safe)[:, None]
+        across -= (across * direction).sum(axis=1)[:, None] * direction
+        along = draws[:, 3] * self.range_error(safe)
+        noisy = vectors + across + along[:, None] * direction
+        return np.where(degenerate[:, None], vectors, noisy)
 
 
 @dataclass(frozen=True)
@@ -219,13 +226,46 @@ def parse_sensors(value: object) -> SensorsConfig | None:
 
 @dataclass
 class Measurement:
-    """What one arm's modules measure at one step (module frames, SI units)."""
+    """What the modules of ``B`` arms measure at one step (module frames, SI units)."""
 
-    angles: np.ndarray  # (N, 2) rad, as the encoders read them
-    proximity: np.ndarray  # (N,) bool
-    obstacle_point: np.ndarray  # (N, 3) m, 0 when idle
-    obstacle_distance: np.ndarray  # (N,) m, the sensor range when idle
-    goal_from_end_effector: np.ndarray  # (3,) m, the camera's ^nP_g in the end-effector module's frame
+    angles: np.ndarray  # (B, N, 2) rad, as the encoders read them
+    proximity: np.ndarray  # (B, N) bool
+    obstacle_point: np.ndarray  # (B, N, 3) m, 0 when idle
+    obstacle_distance: np.ndarray  # (B, N) m, the sensor range when idle
+    goal_from_end_effector: np.ndarray  # (B, 3) m, the camera's ^nP_g in the end-effector module's frame
+
+
+@dataclass
+class Noise:
+    """One step's random draws of ``B`` arms, each arm's from its own generator (see :func:`draw_noise`)."""
+
+    camera: np.ndarray | None  # (B, 4) standard normal: bearing (3) and range (1)
+    proximity: np.ndarray | None  # (B, N, 5) uniform: miss, phantom, phantom gap, angle and height
+    dropout: np.ndarray | None  # (B, 2, N) uniform: loss of each message towards the base, towards the tip
+
+
+def draw_noise(
+    rngs: Sequence[np.random.Generator], num_modules: int, config: SensorsConfig | None, dropout: bool
+) -> Noise:
+    """This step's draws for every arm: each generator gives its arm's camera normals, then one uniform
+    block for the proximity sensors and the message losses, whatever the readings (reproducible)."""
+    n = num_modules
+    camera = config is not None and config.camera is not None
+    proximity = config is not None and config.proximity is not None
+    uniform_count = (5 * n if proximity else 0) + (2 * n if dropout else 0)
+    normals = np.array([rng.standard_normal(4) for rng in rngs]) if camera else None
+    uniforms = np.array([rng.random(uniform_count) for rng in rngs]) if uniform_count else None
+    b = len(rngs)
+    sensed = None
+    if proximity:  # per module: (miss, phantom) for all modules, then (gap, angle, height) for all
+        sensed = np.concatenate(
+            [uniforms[:, : 2 * n].reshape(b, n, 2), uniforms[:, 2 * n : 5 * n].reshape(b, n, 3)], axis=2
+        )
+    return Noise(
+        camera=normals,
+        proximity=sensed,
+        dropout=uniforms[:, uniform_count - 2 * n :].reshape(b, 2, n) if dropout else None,
+    )
 
 
 def measure(
@@ -233,25 +273,34 @@ def measure(
     goal: np.ndarray,
     constants: ArmConstants,
     config: SensorsConfig | None,
-    rng: np.random.Generator,
+    noise: Noise | None,
 ) -> Measurement:
-    """The measurements of arm 0 of ``readings`` (exact where ``config`` models no sensor)."""
-    n = constants.num_modules
-    last = n - 1
-    # ^nP_g = ^nP_d − ^nP_a (eq. 9), the end effector at (0, 0, l) of the last module's frame.
-    goal_vector = (goal[0] - readings.end_effector[0]) @ readings.rotations[0, last]
-    angles = readings.angles[0].astype(float)
-    proximity = readings.proximity[0].copy()
-    point = readings.obstacle_point[0].copy()
-    distance = readings.obstacle_distance[0].astype(float)
-    if config is not None:
+    """The measurements of the ``B`` arms of ``readings`` (exact where ``config`` models no sensor)."""
+    last = constants.num_modules - 1
+    # ^nP_g = ^nP_d − ^nP_a (eq. 9), the end effector at (0, 0, l) of the last module's frame: R_nᵀ (g − e).
+    goal_vector = rotate_back(readings.rotations[:, last], goal - readings.end_effector)
+    angles = readings.angles.astype(float)
+    proximity = readings.proximity.copy()
+    point = readings.obstacle_point.copy()
+    distance = readings.obstacle_distance.astype(float)
+    if config is not None and noise is not None:
         if config.camera is not None:
-            goal_vector = config.camera.measure(goal_vector, rng)
+            goal_vector = config.camera.measure_many(goal_vector, noise.camera)
         if config.encoders is not None:
             angles = config.encoders.read(angles)
         if config.proximity is not None:
-            proximity, point, distance = _proximity(config.proximity, proximity, point, distance, constants, rng)
+            proximity, point, distance = _proximity(config.proximity, proximity, point, distance, constants, noise)
     return Measurement(angles, proximity, point, distance, goal_vector)
+
+
+def rotate_back(rotations: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """``Rᵀ v`` for ``(B, 3, 3)`` rotations and ``(B, 3)`` vectors, elementwise: an arm's result does
+    not depend on the batch it is computed in."""
+    return (
+        vectors[:, 0:1] * rotations[:, 0, :]
+        + vectors[:, 1:2] * rotations[:, 1, :]
+        + vectors[:, 2:3] * rotations[:, 2, :]
+    )
 
 
 def _proximity(
@@ -260,22 +309,21 @@ def _proximity(
     point: np.ndarray,
     distance: np.ndarray,
     constants: ArmConstants,
-    rng: np.random.Generator,
+    noise: Noise,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Misses and phantoms; the draws per step are the same whatever the readings (reproducible)."""
-    n = proximity.shape[0]
-    chance, where = rng.random((n, 2)), rng.random((n, 3))
-    sensor_range = constants.sensor_range
-    missed = proximity & (chance[:, 0] >= sensor.detection_probability)
-    phantom = ~proximity & (chance[:, 1] < sensor.false_positive_rate)
+    """Misses and phantoms of ``(B, N)`` sensors from this step's draws."""
+    draws = noise.proximity
+    sensor_range = np.broadcast_to(constants.sensor_range, proximity.shape)
+    missed = proximity & (draws[..., 0] >= sensor.detection_probability)
+    phantom = ~proximity & (draws[..., 1] < sensor.false_positive_rate)
     proximity = (proximity & ~missed) | phantom
     point[missed] = 0.0
     distance[missed] = sensor_range[missed]
     if phantom.any():
-        gap = where[:, 0] * sensor_range  # axis to the phantom surface (m)
-        angle = 2.0 * math.pi * where[:, 1]
-        height = where[:, 2] * constants.lengths
-        ghost = np.stack([gap * np.cos(angle), gap * np.sin(angle), height], axis=1)
+        gap = draws[..., 2] * sensor_range  # axis to the phantom surface (m)
+        angle = 2.0 * math.pi * draws[..., 3]
+        height = draws[..., 4] * constants.lengths
+        ghost = np.stack([gap * np.cos(angle), gap * np.sin(angle), height], axis=-1)
         point[phantom] = ghost[phantom]
         distance[phantom] = gap[phantom]
     return proximity, point, distance
