@@ -257,6 +257,10 @@ class Readings:
     contacts: np.ndarray  # (B, N) obstacles touched per module
     saturated_joints: np.ndarray  # (B,) joints within 1e-6 rad of their range limit (see saturated_joints)
 
+    def take(self, rows: np.ndarray) -> Readings:
+        """The readings of some arms (``rows`` index the first axis of every array), copies."""
+        return Readings(**{name: value[rows] for name, value in vars(self).items()})
+
 
 # -- kinematics --------------------------------------------------------------------------------------
 #: Batch size from which :func:`frames` composes module rotations one product per module.

@@ -17,7 +17,7 @@ from pettingzoo import ParallelEnv
 
 from mdc_env import bounds, core, kernels, messages
 from mdc_env.arm import ArmSpec, ModuleSpec
-from mdc_env.comms import ChainObserver, CommsConfig, noise_generator, parse_comms
+from mdc_env.comms import CommsConfig, noise_generator, parse_comms
 from mdc_env.comms import observation_space as comms_observation_space
 from mdc_env.core import DEFAULT_REWARD_WEIGHTS, OBS, OBS_DIM, OBSERVATION_FIELDS, ArmConstants, BatchObstacles
 from mdc_env.infos import REWARD_KEYS
@@ -34,6 +34,7 @@ from mdc_env.scenarios import (
 )
 from mdc_env.sensors import SensorsConfig, parse_sensors
 from mdc_env.sim import make_backend
+from mdc_env.stepping import EpisodeRules, Observer, check_reward_weights, clip_actions, episode_end, step_reward
 from mdc_env.workspace import Workspace
 
 __all__ = [
@@ -55,7 +56,7 @@ class EnvStateError(ValueError, RuntimeError):
 # vectorized env) and are re-exported here.
 
 _OPTION_KEYS = ("joint_angles", "goal", "obstacles", "failures")
-#: The avoidance reward terms while all their weights are 0 (they are then not computed).
+#: The avoidance reward terms while none is weighted (they are then not computed).
 _NO_AVOIDANCE = [0.0] * len(core.AVOIDANCE_TERMS)
 #: Every reward term at reset (no step yet).
 _NO_REWARD = [0.0] * len(core.ALL_REWARD_TERMS)
@@ -357,7 +358,7 @@ class ModularArmEnv(ParallelEnv):
         self.render_size = (int(render_size[0]), int(render_size[1]))
         self.terminate_on_success = bool(terminate_on_success)
         self.terminate_on_contact = bool(terminate_on_contact)
-        self.reward_weights = self._check_weights(reward_weights)
+        self.reward_weights = check_reward_weights(reward_weights)
         self.max_cycles = self.scenario.episode_cycles(float(control_dt))
         self.success_tolerance = self.scenario.success_tolerance
         self.backend_name = backend
@@ -397,7 +398,7 @@ class ModularArmEnv(ParallelEnv):
         self._episode: Episode | None = None
         self._arm: ArmSpec = arm
         self._readings: core.Readings | None = None  # batch of one arm
-        self._observer: ChainObserver | None = None  # the comms/sensor models, when on
+        self._observer: Observer | None = None  # what the modules observe this episode (models on or off)
         self._healthy = np.ones(n, dtype=bool)
         self._locked = ~self._healthy
         self._health_list = self._healthy.tolist()
@@ -408,21 +409,6 @@ class ModularArmEnv(ParallelEnv):
         self._set_arm_constants(arm)
 
     # -- construction helpers -------------------------------------------------------
-    @staticmethod
-    def _check_weights(weights: Mapping[str, float] | None) -> dict[str, float]:
-        merged = dict(DEFAULT_REWARD_WEIGHTS)
-        if weights is None:
-            return merged
-        if not isinstance(weights, Mapping):
-            raise TypeError(f"reward_weights must be a dict, got {weights!r}")
-        for key, value in weights.items():
-            if key not in merged:
-                raise ValueError(f"reward_weights key must be one of {tuple(merged)}, got {key!r}")
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-                raise ValueError(f"reward_weights[{key!r}] must be a finite number, got {value!r}")
-            merged[key] = float(value)
-        return merged
-
     @staticmethod
     def _warn_if_too_weak(arm: ArmSpec) -> None:
         need = arm.holding_torques()
@@ -470,16 +456,15 @@ class ModularArmEnv(ParallelEnv):
     def sensors(self, value: SensorsConfig | Mapping[str, Any] | None) -> None:
         self._sensors = parse_sensors(value)
 
-    def _start_observer(self) -> np.ndarray | None:
-        """At reset: the chain of module processors for this episode and its first ``(1, N, D)``
-        observations, or none when every model is off."""
-        if self._comms is None and self._sensors is None:
-            self._observer = None
-            return None
-        self._observer = ChainObserver(self._comms, self._sensors, self.neighbour_hops, self._constants)
+    def _start_observer(self) -> np.ndarray:
+        """At reset: what the modules observe this episode (the comms and sensor models as set now) and
+        their first ``(1, N, D)`` observations."""
+        self._observer = Observer(
+            self._constants, self.neighbour_hops, self._comms, self._sensors, self._observation_space, 1
+        )
         assert self._readings is not None
-        rngs = [noise_generator(self.np_random)]
-        return self._observer.reset(self._readings, self._goal, self._healthy[None], self.control_dt, rngs)
+        rngs = [noise_generator(self.np_random)] if self._observer.models_on else []
+        return self._observer.start(self._readings, self._goal, self._healthy[None], self.control_dt, rngs)
 
     # -- PettingZoo API ---------------------------------------------------------------
     # Both return the same object every call (PettingZoo requires it); no method cache,
@@ -508,6 +493,14 @@ class ModularArmEnv(ParallelEnv):
         if self._np_random is None:
             self._np_random, self._np_random_seed = seeding.np_random()
         return self._np_random
+
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        # As Gymnasium's Env: the generator the next unseeded resets draw from (e.g. arm k's of a
+        # BatchedArmEnv, to repeat that arm).
+        if not isinstance(value, np.random.Generator):
+            raise TypeError(f"np_random must be a numpy Generator, got {value!r}")
+        self._np_random, self._np_random_seed = value, None
 
     @property
     def episode(self) -> Episode:
@@ -547,7 +540,10 @@ class ModularArmEnv(ParallelEnv):
         self._update_health(0.0)
         self.agents = list(self.possible_agents)
         self._readings = self._read()
-        return self._observations(self._start_observer()), self._infos(_NO_REWARD)
+        self._rules = EpisodeRules(self.max_cycles, self.terminate_on_success, self.terminate_on_contact)
+        first = self._start_observer()
+        at_goal = self._readings.distance.item() <= self._workspace.success_tolerance
+        return self._observations(first), self._infos(_NO_REWARD, at_goal)
 
     def _apply_options(self, episode: Episode, options: Mapping[str, Any] | None) -> Episode:
         if options is None:
@@ -609,26 +605,16 @@ class ModularArmEnv(ParallelEnv):
         self._readings = readings = self._read()
         self._update_health(self.time)
 
-        batch_terms, batch_reward, batch_success = workspace.reward(previous, readings, command)
-        values = batch_terms[0].tolist()
-        if workspace.avoidance:
-            avoidance = workspace.avoidance_terms(previous, readings)
-            values += avoidance[0].tolist()
-            reward = (batch_reward + avoidance.sum(axis=1)).item()
-        else:
-            values += _NO_AVOIDANCE
-            reward = batch_reward.item()  # (one arm: .item() gives the Python scalar directly)
-        success = batch_success.item()
-        terminated = success and self.terminate_on_success
-        contact_end = self.terminate_on_contact and any(readings.contacts[0].tolist())
-        if contact_end:
-            terminated = True
-        truncated = self._cycle >= self.max_cycles and not terminated
+        # One arm: the core's (1, …) results as Python scalars at once (.item(), .tolist()), which the
+        # rules and the dicts below handle faster than numpy would.
+        terms, avoidance, batch_reward, at_goal = step_reward(workspace, previous, readings, command)
+        values = terms[0].tolist() + (_NO_AVOIDANCE if avoidance is None else avoidance[0].tolist())
+        rules = self._rules
+        in_contact = rules.terminate_on_contact and any(readings.contacts[0].tolist())
+        terminated, truncated, success = episode_end(at_goal.item(), in_contact, self._cycle, rules)
+        reward = batch_reward.item()
         observations = self._observations()
-        infos = self._infos(values)
-        if contact_end:  # a contact ends the episode as a failure, even at the goal
-            for info in infos.values():
-                info["is_success"] = False
+        infos = self._infos(values, success)
         agents = self.agents
         rewards = dict.fromkeys(agents, reward)
         terminations = dict.fromkeys(agents, terminated)
@@ -661,7 +647,7 @@ class ModularArmEnv(ParallelEnv):
             except (TypeError, ValueError):
                 command = None
             if command is not None and command.shape == (self._arm.num_modules, 2) and np.isfinite(command).all():
-                return np.minimum(np.maximum(command, -1.0), 1.0)
+                return clip_actions(command)
         command = np.zeros((self._arm.num_modules, 2))
         for agent, action in actions.items():
             index = self._index_of(agent)
@@ -674,7 +660,7 @@ class ModularArmEnv(ParallelEnv):
             if not np.all(np.isfinite(value)):
                 raise ValueError(f"action of {agent} must be finite, got {value.tolist()}")
             command[index] = value
-        return np.minimum(np.maximum(command, -1.0), 1.0)
+        return clip_actions(command)
 
     # -- measurement ------------------------------------------------------------------
     def _read(self) -> core.Readings:
@@ -683,28 +669,21 @@ class ModularArmEnv(ParallelEnv):
         pose = self._sim.pose if self._sim_has_pose else None
         return self._workspace.read(angles[None], velocities[None], contacts[None], pose)
 
-    def _observations(self, first: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """Every agent's observation; ``first``: the chain's at reset (the models on)."""
-        assert self._readings is not None
-        if self._observer is not None:  # messages along the chain and measured sensors (mdc_env.comms)
-            if first is None:
-                first = self._observer.observe(self._readings, self._goal, self._healthy[None], self.control_dt)
-            # A very noisy camera can report a goal beyond any the env accepts: the processors saturate
-            # at the observation bounds (without the models every reading lies inside them already).
-            space = self._observation_space
-            matrix = first[0]
-            np.clip(matrix, space.low, space.high, out=matrix)
-            return {agent: row.copy() for agent, row in zip(self.possible_agents, matrix, strict=True)}
-        if not self.neighbour_hops:
-            return self._workspace.observation_dict(self._readings, self._healthy[None], self.possible_agents)
-        matrix = messages.neighbour_observations(
-            self._readings, self._goal, self._healthy[None], self._constants, self.neighbour_hops
-        )[0]
-        return {agent: row.copy() for agent, row in zip(self.possible_agents, matrix, strict=True)}
+    def _observations(self, matrix: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Every agent's observation: rows of ``matrix`` (``(1, N, D)``, at reset) or of this step's."""
+        readings, observer = self._readings, self._observer
+        assert readings is not None and observer is not None
+        if matrix is None:
+            if not observer.models_on and not self.neighbour_hops:
+                # The common case: one kernel call builds the agents' arrays (the same values).
+                return self._workspace.observation_dict(readings, self._healthy[None], self.possible_agents)
+            matrix = observer.step(readings, self._goal, self._healthy[None], self.control_dt)
+        return {agent: row.copy() for agent, row in zip(self.possible_agents, matrix[0], strict=True)}
 
-    def _infos(self, terms: list[float]) -> dict[str, dict[str, Any]]:
-        """Every agent's info from the reward ``terms`` (in :data:`~mdc_env.core.ALL_REWARD_TERMS` order):
-        flat, one number or bool per key (:mod:`mdc_env.infos`)."""
+    def _infos(self, terms: list[float], success: bool) -> dict[str, dict[str, Any]]:
+        """Every agent's info from the reward ``terms`` (in :data:`~mdc_env.core.ALL_REWARD_TERMS` order)
+        and the step's success (:attr:`mdc_env.stepping.Outcome.success`): flat, one number or bool per
+        key (:mod:`mdc_env.infos`); the values of :func:`mdc_env.stepping.step_infos` for one arm."""
         r = self._readings
         assert r is not None
         distance = r.distance.item()
@@ -718,7 +697,7 @@ class ModularArmEnv(ParallelEnv):
             "goal_y": goal_y,
             "goal_z": goal_z,
             "distance": distance,
-            "is_success": distance <= self._workspace.success_tolerance,  # the tolerance the reward used
+            "is_success": success,
             "collisions": sum(r.contacts[0].tolist()),  # a Python sum of 6 ints: cheaper than numpy's
             "min_clearance": r.clearance.item(),
             "time": self.time,

@@ -47,12 +47,26 @@ import numpy as np
 from gymnasium import spaces
 
 from mdc_env import bounds, core, messages
-from mdc_env.actuators import limit_velocity
+from mdc_env.comms import CommsConfig, noise_generator, parse_comms
+from mdc_env.comms import observation_space as comms_observation_space
 from mdc_env.core import BatchObstacles
-from mdc_env.infos import REWARD_KEYS, point_keys, reward_key
+from mdc_env.infos import REWARD_KEYS
 from mdc_env.obstacles import Obstacle
 from mdc_env.scenarios import Episode, Scenario, make_scenario
+from mdc_env.sensors import SensorsConfig, parse_sensors
 from mdc_env.sim.kinematic import KinematicBatch
+from mdc_env.stepping import (
+    EpisodeRules,
+    Observer,
+    all_terms,
+    check_reward_weights,
+    clip_actions,
+    episode_end,
+    no_reward,
+    step_infos,
+    step_reward,
+)
+from mdc_env.workspace import Workspace
 
 # ModuleVecEnv is reachable as an attribute (built lazily), not through ``import *``.
 __all__ = ["BatchedArmEnv", "make_vec_env", "module_vec_env_class"]
@@ -70,13 +84,22 @@ class BatchedArmEnv:
         terminate_on_success: end an arm's episode when it reaches the goal.
         terminate_on_contact: end an arm's episode, as a failure, at its first step with a contact.
         neighbour_hops: ``k``, neighbour blocks in every observation (:mod:`mdc_env.messages`).
+        comms: the communication model, as :class:`ModularArmEnv` (:mod:`mdc_env.comms`).
+        sensors: the sensor models, as :class:`ModularArmEnv` (:mod:`mdc_env.sensors`).
         backend: must be ``"kinematic"`` (accepted so ModularArmEnv keyword dicts can be reused).
+        physics_dt, solver_iterations: accepted and ignored, as the single kinematic env does.
+        render_mode: must be ``None`` (the batch draws no pictures).
         **overrides: scenario overrides (``num_modules``, ``goal``, ``obstacles``, …), as
             :func:`mdc_env.scenarios.make_scenario`.
 
-    Arrays are ``(B, N, 2)`` actions in ``[-1, 1]`` and ``(B, N, D)`` float32
-    observations, ``D = 18 + 18k`` (:func:`mdc_env.messages.observation_dim`); rewards, flags and
-    per-arm infos are ``(B,)``.
+    Arrays are ``(B, N, 2)`` actions in ``[-1, 1]`` and ``(B, N, D)`` float32 observations, ``D =
+    18 + 18k`` (:func:`mdc_env.messages.observation_dim`), ``19 + 20k`` with the comms model's ages
+    (:func:`mdc_env.comms.observation_dim`); rewards, flags and per-arm infos are ``(B,)``.
+
+    Arm ``k`` draws its episodes from its own generator, spawned from the reset seed
+    (``SeedSequence(seed).spawn(B)[k]``), and its sensor and link noise from one spawned from that at
+    each of its resets, as :class:`ModularArmEnv` does from its own: a single kinematic env whose
+    generator is arm ``k``'s repeats arm ``k`` bitwise (``tests/test_vector.py``).
     """
 
     def __init__(
@@ -90,11 +113,18 @@ class BatchedArmEnv:
         terminate_on_success: bool = True,
         terminate_on_contact: bool = False,
         neighbour_hops: int = 0,
+        comms: CommsConfig | Mapping[str, Any] | None = None,
+        sensors: SensorsConfig | Mapping[str, Any] | None = None,
         backend: str = "kinematic",
+        physics_dt: float | None = None,
+        solver_iterations: int | None = None,
+        render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
         if backend != "kinematic":
             raise ValueError(f"BatchedArmEnv runs the kinematic backend only, got backend={backend!r}")
+        if render_mode is not None:
+            raise ValueError(f"BatchedArmEnv draws no pictures: render_mode must be None, got {render_mode!r}")
         if isinstance(num_arms, bool) or int(num_arms) != num_arms or num_arms < 1:
             raise ValueError(f"num_arms must be a positive integer, got {num_arms!r}")
         if isinstance(scenario, Scenario):
@@ -114,16 +144,20 @@ class BatchedArmEnv:
             raise TypeError(f"terminate_on_contact must be a bool, got {terminate_on_contact!r}")
         self.terminate_on_contact = bool(terminate_on_contact)
         self.neighbour_hops = messages.check_neighbour_hops(neighbour_hops)
-        from mdc_env.env import ModularArmEnv  # the one place reward weights are validated
-
-        self.reward_weights = ModularArmEnv._check_weights(reward_weights)
+        self.comms = parse_comms(comms)
+        self.sensors = parse_sensors(sensors)
+        self.reward_weights = check_reward_weights(reward_weights)
         #: What the observation space is sized for, as :attr:`ModularArmEnv.observation_limits`.
         self.observation_limits = bounds.limits_for(self.arm)
-        self.observation_space = messages.observation_space(self.neighbour_hops, self.observation_limits)
+        ages = self.comms is not None and self.comms.observe_age
+        self.observation_space = comms_observation_space(self.neighbour_hops, ages, self.observation_limits)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.physics = KinematicBatch(self.arm, self.num_arms, self.control_dt)
         self.constants = self.physics.constants
         b, n = self.num_arms, self.num_modules
+        self.observer = Observer(
+            self.constants, self.neighbour_hops, self.comms, self.sensors, self.observation_space, b
+        )
         self.goal = np.zeros((b, 3))
         self.fail_times = np.full((b, n), np.inf)
         self.cycle = np.zeros(b, dtype=np.int64)
@@ -133,11 +167,17 @@ class BatchedArmEnv:
         self._seed = seed
         self.readings: core.Readings | None = None
         self.healthy = np.ones((b, n), dtype=bool)
+        self._workspace: Workspace | None = None
 
     @property
     def time(self) -> np.ndarray:
         """``(B,)`` simulated time since each arm's reset (s)."""
         return self.cycle * self.control_dt
+
+    @property
+    def rules(self) -> EpisodeRules:
+        """When an arm's episode ends (read at every step, so the flags may be changed between steps)."""
+        return EpisodeRules(self.max_cycles, self.terminate_on_success, self.terminate_on_contact)
 
     # -- episodes ----------------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -148,11 +188,11 @@ class BatchedArmEnv:
         if seed is not None or not self._rngs:
             children = np.random.SeedSequence(seed).spawn(self.num_arms)
             self._rngs = [np.random.default_rng(child) for child in children]
-        self._start(np.arange(self.num_arms))
-        return self._observations(), self._infos(dict.fromkeys(core.ALL_REWARD_TERMS, np.zeros(self.num_arms)))
+        observations = self._start(np.arange(self.num_arms))
+        return observations, self._infos(no_reward(self.num_arms), self._at_goal())
 
-    def _start(self, rows: np.ndarray) -> None:
-        """Sample and start new episodes on ``rows``."""
+    def _start(self, rows: np.ndarray) -> np.ndarray:
+        """Sample and start new episodes on ``rows``; returns their first observations."""
         episodes = self.scenario.sample_many([self._rngs[k] for k in rows])  # in lockstep, as one by one
         for k, episode in zip(rows, episodes, strict=True):
             bounds.check_goal(episode.goal, self.arm, self.observation_limits)
@@ -170,10 +210,22 @@ class BatchedArmEnv:
             raise ValueError(f"start pose of arm {bad} penetrates an obstacle")
         self.cycle[rows] = 0
         self.healthy[rows] = core.healthy_at(self.fail_times[rows], 0.0)
+        # Read at every episode start, so a change of reward_weights between steps takes effect there.
+        self._workspace = Workspace(
+            self.constants,
+            self.physics.obstacles,
+            self.goal,
+            self.reward_weights,
+            self.success_tolerance,
+            self.control_dt,
+        )
         if self.readings is None or rows.size == self.num_arms:
             self.readings = self._read()
         else:
             self._read_rows(rows)
+        # Each arm's noise comes from its own generator (only drawn from with a model on).
+        noise = [noise_generator(self._rngs[k]) for k in rows] if self.observer.models_on else []
+        return self.observer.start(self.readings, self.goal, self.healthy, self.control_dt, noise, rows)
 
     def _update_obstacles(self, rows: np.ndarray) -> None:
         """Write the obstacle rows of freshly reset arms, re-padding the batch if an arm has more."""
@@ -187,75 +239,49 @@ class BatchedArmEnv:
 
     # -- stepping ------------------------------------------------------------------------------------
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-        """Advance every arm by one control period.
+        """Advance every arm by one control period (:mod:`mdc_env.stepping`).
 
         Args:
             actions: ``(B, N, 2)`` rate fractions in ``[-1, 1]`` (finite; clipped).
 
         Returns:
             ``observations (B, N, D)``, ``rewards (B,)``, ``terminated (B,)``,
-            ``truncated (B,)``, ``infos``: per-arm arrays (see :meth:`_infos`), plus, when
-            any arm finished, ``final_observation (B, N, D)`` (its last observation,
+            ``truncated (B,)``, ``infos``: per-arm arrays (see :func:`mdc_env.stepping.step_infos`),
+            plus, when any arm finished, ``final_observation (B, N, D)`` (its last observation,
             rows of arms still running are the current ones), ``final_info`` for those
             rows and ``done (B,)``. Finished arms already hold their next episode.
         """
-        if self.readings is None:
+        if self.readings is None or self._workspace is None:
             raise RuntimeError("step() called before reset()")
         command = np.asarray(actions, dtype=float)
         if command.shape != (self.num_arms, self.num_modules, 2):
             raise ValueError(f"actions must have shape {(self.num_arms, self.num_modules, 2)}, got {command.shape}")
         if not np.isfinite(command).all():
             raise ValueError("actions must be finite")
-        command = np.minimum(np.maximum(command, -1.0), 1.0)
-        c = self.constants
-        readings = self.readings
-        self.healthy = core.healthy_at(self.fail_times, self.time)
-        velocities = limit_velocity(
-            command * c.max_velocity,
-            readings.angles,
-            readings.velocities,
-            c.joint_limit,
-            c.max_velocity,
-            c.max_acceleration,
-            self.control_dt,
-            self.healthy,
-        )
+        command = clip_actions(command)
+        previous = self.readings
+        velocities = self._workspace.limit_velocity(command, previous, self.healthy)
         self.physics.step(velocities, ~self.healthy)
         self.cycle += 1
-        previous_distance, previous_contacts = readings.distance, readings.contacts
         self.readings = readings = self._read()
         self.healthy = core.healthy_at(self.fail_times, self.time)
-        weights = self.reward_weights
-        terms, reward, success = core.reward_terms(
-            previous_distance, readings, command, weights, self.success_tolerance
-        )
-        if core.avoidance_enabled(weights):
-            avoidance = core.avoidance_terms(previous_contacts, readings, c, weights, self.control_dt)
-            terms.update(zip(core.AVOIDANCE_TERMS, avoidance.T, strict=True))
-            reward = reward + avoidance.sum(axis=1)
-        terminated = success & self.terminate_on_success
-        contact_end = readings.contacts.any(axis=1) if self.terminate_on_contact else None
-        if contact_end is not None:
-            terminated = terminated | contact_end
-        truncated = (self.cycle >= self.max_cycles) & ~terminated
-        observations = self._observations()
-        infos = self._infos(terms)
-        for name in core.AVOIDANCE_TERMS:  # zeros while off (not computed), new arrays as every info
-            infos.setdefault(reward_key(name), np.zeros(self.num_arms))
-        if contact_end is not None:  # a contact ends the episode as a failure, even at the goal
-            infos["is_success"] &= ~contact_end
+        terms, avoidance, reward, at_goal = step_reward(self._workspace, previous, readings, command)
+        rules = self.rules
+        in_contact = readings.contacts.any(axis=1) if rules.terminate_on_contact else None
+        terminated, truncated, success = episode_end(at_goal.copy(), in_contact, self.cycle, rules)
+        observations = self.observer.step(readings, self.goal, self.healthy, self.control_dt)
+        infos = self._infos(all_terms(terms, avoidance), success)
         done = terminated | truncated
         if done.any():
             rows = np.flatnonzero(done)
             infos["final_observation"] = observations.copy()
             infos["final_info"] = {key: value.copy() for key, value in infos.items() if key != "final_observation"}
             infos["done"] = done
-            self._start(rows)
-            observations = self._observations()
-            fresh = self._infos(dict.fromkeys(core.ALL_REWARD_TERMS, np.zeros(self.num_arms)))
+            observations[rows] = self._start(rows)
+            fresh = self._infos(no_reward(self.num_arms), self._at_goal())
             for key in fresh:
                 infos[key][rows] = fresh[key][rows]
-        return observations, reward, terminated, truncated, infos
+        return observations, reward.copy(), terminated, truncated, infos
 
     def _read(self) -> core.Readings:
         p = self.physics
@@ -279,35 +305,15 @@ class BatchedArmEnv:
         for name, value in vars(fresh).items():
             getattr(self.readings, name)[rows] = value
 
-    def _observations(self) -> np.ndarray:
+    def _at_goal(self) -> np.ndarray:
         assert self.readings is not None
-        if not self.neighbour_hops:
-            return core.observation_matrix(self.readings, self.goal, self.healthy, self.constants)
-        return messages.neighbour_observations(
-            self.readings, self.goal, self.healthy, self.constants, self.neighbour_hops
-        )
+        return self.readings.distance <= self.success_tolerance
 
-    def _infos(self, terms: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def _infos(self, terms: np.ndarray, success: np.ndarray) -> dict[str, np.ndarray]:
         """Per-arm arrays with the keys and meaning of :class:`ModularArmEnv`'s infos (:mod:`mdc_env.infos`):
         ``(B,)`` each, ``proximity`` and ``healthy`` ``(B, N)``."""
-        r = self.readings
-        assert r is not None
-        infos = dict(zip(point_keys("end_effector"), r.end_effector.T.copy(), strict=True))
-        infos.update(zip(point_keys("goal"), self.goal.T.copy(), strict=True))
-        infos |= {
-            "distance": r.distance.copy(),
-            "is_success": r.distance <= self.success_tolerance,
-            "collisions": r.contacts.sum(axis=1),
-            "min_clearance": r.clearance.copy(),
-            "time": self.time,
-            "saturated_joints": r.saturated_joints.copy(),
-            "failed_modules": (~self.healthy).sum(axis=1),
-            "proximity": r.proximity.copy(),
-            "healthy": self.healthy.copy(),
-        }
-        for name, value in terms.items():
-            infos[reward_key(name)] = np.asarray(value, dtype=float).copy()
-        return infos
+        assert self.readings is not None
+        return step_infos(self.readings, self.goal, self.healthy, terms, success, self.time)
 
     def state(self) -> np.ndarray:
         """``(B, 8N + 6)`` global states, as :meth:`ModularArmEnv.state`."""

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import mdc_env
+from mdc_env import Bar
 from mdc_env.infos import reward_terms
 from mdc_env.vector import BatchedArmEnv
 
@@ -149,3 +150,86 @@ def test_module_vec_env_trains_sb3_ppo_and_reseeds():
     model = PPO("MlpPolicy", venv, n_steps=16, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.learn(total_timesteps=2 * 12 * 16)
     assert len(model.ep_info_buffer) == 2 * (2 * 16 // 10)  # each arm-episode counted once
+
+
+#: Above the start pose of paper_reach's arm: lifting module 0 brings the arm into it.
+BAR_ABOVE = Bar((-0.4, -0.2, 0.1), (-0.4, 0.2, 0.1), 0.01)
+#: Every option of the env at once: neighbour messages, the link and sensor models, the avoidance
+#: reward terms, both terminate options, obstacles and a module failure.
+EVERY_OPTION = dict(
+    neighbour_hops=2,
+    comms={"latency_steps": 2, "dropout": 0.3, "quantisation_m": 0.002},
+    sensors={
+        "camera": {"disparity_noise_px": 2.0},
+        "encoders": {"counts_per_turn": 1024},
+        "proximity": {"detection_probability": 0.8, "false_positive_rate": 0.2},
+    },
+    reward_weights={"contact_event": 1.0, "contact_time": 2.0, "clearance": 0.5},
+    terminate_on_success=True,
+    terminate_on_contact=True,
+    failures=((2, 0.4),),
+    max_cycles=30,
+)
+
+
+def _arm_generator(seed: int, arms: int, k: int) -> np.random.Generator:
+    """Arm ``k``'s generator in a batch of ``arms`` reset with ``seed`` (BatchedArmEnv's docstring)."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(arms)[k])
+
+
+def _same(single: dict[str, np.ndarray], batched: np.ndarray) -> bool:
+    return np.array_equal(np.stack(list(single.values())), batched)
+
+
+def test_arm_k_of_a_batch_repeats_the_single_kinematic_env_bitwise_with_every_option_on():
+    arms, seed, steps = 3, 11, 90
+    options = dict(EVERY_OPTION, obstacles=(BAR_ABOVE,))
+    batch = BatchedArmEnv(arms, "paper_reach", seed=seed, **options)
+    singles = []
+    for k in range(arms):
+        env = mdc_env.parallel_env(scenario="paper_reach", backend="kinematic", **options)
+        env.np_random = _arm_generator(seed, arms, k)
+        singles.append(env)
+    obs, infos = batch.reset()
+    assert obs.shape[-1] == batch.observation_space.shape[0] == 19 + 20 * 2  # with the message ages
+    for k, env in enumerate(singles):
+        first, first_infos = env.reset()
+        assert _same(first, obs[k])
+        assert first_infos["module_0"]["is_success"] == infos["is_success"][k]
+    rng = np.random.default_rng(0)
+    ended = contacts = sensed = failed = 0
+    for _ in range(steps):
+        actions = rng.uniform(-1.5, 1.5, (arms, batch.num_modules, 2))
+        actions[:, 0, 1] += 1.0  # module 0 tends to lift the arm into the bar above it
+        obs, reward, terminated, truncated, infos = batch.step(actions)
+        final = infos.get("final_observation", obs)
+        last = infos.get("final_info", infos)
+        for k, env in enumerate(singles):
+            o, r, te, tr, inf = env.step({a: actions[k, i] for i, a in enumerate(env.possible_agents)})
+            assert _same(o, final[k])
+            assert r["module_0"] == reward[k]
+            assert (te["module_0"], tr["module_0"]) == (terminated[k], truncated[k])
+            for key, value in inf["module_0"].items():
+                expected = last[key][k]
+                expected = expected[0] if key in ("proximity", "healthy") else expected  # per module there
+                assert value == expected, key
+            assert [i["healthy"] for i in inf.values()] == last["healthy"][k].tolist()
+            contacts += inf["module_0"]["collisions"] > 0
+            sensed += sum(i["proximity"] for i in inf.values())
+            failed += inf["module_0"]["failed_modules"]
+            if te["module_0"] or tr["module_0"]:
+                ended += 1
+                fresh, _ = env.reset()  # unseeded: the next episode of the same generator, as the arm's
+                assert _same(fresh, obs[k])
+            else:
+                np.testing.assert_array_equal(env.state(), batch.state()[k])
+    assert ended >= arms and contacts and sensed and failed  # autoresets, contacts, sensing and failures all ran
+    for env in singles:
+        env.close()
+
+
+def test_the_batched_env_accepts_every_single_env_keyword_and_refuses_pictures():
+    batch = BatchedArmEnv(2, "random_reach", seed=0, physics_dt=0.01, solver_iterations=50, render_mode=None)
+    assert batch.reset()[0].shape == (2, 6, 18)
+    with pytest.raises(ValueError, match="render_mode"):
+        BatchedArmEnv(2, "random_reach", render_mode="rgb_array")
