@@ -4,7 +4,7 @@ One job is a short stable-baselines3 PPO run (rollouts *and* gradient updates, o
 torch thread) with parameter sharing: every module of every arm is one sample per
 step. Two back ends:
 
-* ``kinematic``: :func:`mdc_env.vector.make_vec_env` (16 arms of ``random_reach``, 96 slots);
+* ``kinematic``: :func:`mdc_training.bridge.make_vec_env` (16 arms of ``random_reach``, 96 slots);
 * ``pybullet``: ``mdc_training.bridge.ModuleVecEnv`` over the PyBullet env (2 arms, 12 slots),
   if ``training/`` is importable.
 
@@ -36,7 +36,7 @@ def _job(backend: str, samples: int) -> int:
 
     torch.set_num_threads(1)
     if backend == "kinematic":
-        from mdc_env.vector import make_vec_env
+        from mdc_training.bridge import make_vec_env
 
         venv = make_vec_env(num_arms=16, scenario="random_reach", seed=0)
         n_steps = 32

@@ -8,13 +8,17 @@ package registers the Gymnasium ids ``mdc_env/ModularArm-v0`` (centralized) and
 
 from __future__ import annotations
 
+import importlib
+import sys
+import types
 from typing import Any
 
+# Only the registry: the Gymnasium ids below name their entry points as strings, so registering
+# them loads no env code (and no PettingZoo).
 import gymnasium
-from pettingzoo.utils import parallel_to_aec, wrappers
 
 from mdc_env.arm import HARDWARE_MODULE, SIMULATION_MODULE, ArmSpec, ModuleSpec, replace_module, uniform_arm
-from mdc_env.env import OBS, OBSERVATION_FIELDS, EnvStateError, ModularArmEnv, parallel_env
+from mdc_env.core import OBS, OBSERVATION_FIELDS
 from mdc_env.messages import NEIGHBOUR, NEIGHBOUR_DIM, NEIGHBOUR_FIELDS, split_observation
 from mdc_env.obstacles import Bar, Sphere
 from mdc_env.scenarios import SCENARIOS, Scenario, make_scenario
@@ -50,9 +54,43 @@ __all__ = [
 GYM_MAX_EPISODE_STEPS = 600
 
 
+#: Served from :mod:`mdc_env.env` on first use, so that the pure modules (core, kinematics, kernels,
+#: comms, sensors, the batched env, …) import without PettingZoo.
+_FROM_ENV_MODULE = ("EnvStateError", "ModularArmEnv", "parallel_env")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _FROM_ENV_MODULE:
+        return getattr(importlib.import_module("mdc_env.env"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_FROM_ENV_MODULE))
+
+
 def env(**kwargs: Any):
     """The AEC form of :func:`parallel_env`, wrapped in PettingZoo's order enforcing."""
-    return wrappers.OrderEnforcingWrapper(parallel_to_aec(parallel_env(**kwargs)))
+    from pettingzoo.utils import parallel_to_aec, wrappers  # only the AEC form needs them
+
+    return wrappers.OrderEnforcingWrapper(parallel_to_aec(__getattr__("parallel_env")(**kwargs)))
+
+
+class _Package(types.ModuleType):
+    """This package's module type: ``mdc_env.env`` stays the AEC factory above.
+
+    The import system sets a package's attribute named after a submodule when it first loads that
+    submodule; ``mdc_env/env.py`` is now loaded on first use (after this file ran), which would replace
+    the function by the module. (``from mdc_env.env import …`` reads ``sys.modules`` and is unaffected.)
+    """
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name == "env" and isinstance(value, types.ModuleType):
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
 
 
 def _register() -> None:

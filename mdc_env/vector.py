@@ -1,46 +1,21 @@
-"""Many arms at once on the kinematic backend: a numpy-vectorized env and an SB3 ``VecEnv``.
+"""Many arms at once on the kinematic backend, numpy-vectorized.
 
-:class:`BatchedArmEnv` steps ``B`` arms of one scenario together, with the same
-actions, observations, rewards, limits, proximity and failures as
-:class:`mdc_env.env.ModularArmEnv` (both call :mod:`mdc_env.core` and
-:func:`mdc_env.actuators.limit_velocity`; physics is :class:`mdc_env.sim.kinematic.KinematicBatch`).
-Arms whose episode ends are reset at once (autoreset); every arm draws its episodes
-from its own generator spawned from the reset seed, so a seeded run repeats exactly.
+:class:`BatchedArmEnv` steps ``B`` arms of one scenario together, with the same actions,
+observations, rewards, limits, proximity, failures, neighbour messages and comms and sensor models
+as :class:`mdc_env.env.ModularArmEnv`: both run the one stepping core of :mod:`mdc_env.stepping`;
+physics is :class:`mdc_env.sim.kinematic.KinematicBatch`. Arms whose episode ends are reset at once
+(autoreset); every arm draws its episodes and its noise from its own generator spawned from the reset
+seed, so a seeded run repeats exactly, and arm ``k`` repeats a single kinematic env given arm ``k``'s
+generator, bitwise.
 
-:class:`ModuleVecEnv` (needs stable-baselines3, imported lazily) exposes the batch
-as an SB3 ``VecEnv`` in which **every module of every arm is one slot** (``B · N``
-slots), so one policy is shared by all modules, as in the PettingZoo → SB3 bridge:
-
-* observation per slot: the module's 18-entry local observation (:data:`mdc_env.core.OBS`),
-  followed by ``2k`` neighbour blocks with ``neighbour_hops=k`` (:mod:`mdc_env.messages`);
-* action per slot: ``Box(-1, 1, (2,))``, the module's ``(θx, θy)`` rate fraction;
-* reward per slot: the arm's team reward; ``done`` for all of an arm's slots together;
-* at episode end, each slot's info holds ``terminal_observation`` (its last
-  observation before the reset) and ``TimeLimit.truncated`` (True when the episode hit
-  ``max_cycles`` without success); the arm's *reporting slot* (its base module,
-  ``module_0``) also holds ``is_success`` and ``episode = {"r": return, "l": length,
-  "t": seconds since the VecEnv was made}`` (as SB3's ``Monitor`` writes it), so SB3's
-  ``ep_info_buffer`` counts every arm-episode once, the convention of
-  :class:`mdc_training.bridge.ModuleVecEnv`. ``episode`` also holds ``r_<term>``, the episode's sum
-  of each reward term (:data:`mdc_env.core.ALL_REWARD_TERMS`), ``contact_events`` (steps at which
-  the arm went from no contact to contact) and ``contact_time`` (s in contact); SB3 reads only
-  ``r``, ``l`` and ``t``. Slot ``k`` is module ``k % N`` of arm ``k // N``.
-
-:func:`make_vec_env` is the factory ``training/`` calls (``--vec batched``).
-
-Usage::
-
-    from stable_baselines3 import PPO
-    from mdc_env.vector import ModuleVecEnv
-
-    venv = ModuleVecEnv(num_arms=64, scenario="random_reach", seed=0)
-    PPO("MlpPolicy", venv, n_steps=64).learn(100_000)
+Trainers take it through ``mdc_training.bridge`` (``ModuleVecEnv(..., batched=True)`` or
+``make_vec_env``: every module of every arm one slot of an SB3 ``VecEnv``); this package imports
+neither stable-baselines3 nor torch.
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -50,7 +25,6 @@ from mdc_env import bounds, core, messages
 from mdc_env.comms import CommsConfig, noise_generator, parse_comms
 from mdc_env.comms import observation_space as comms_observation_space
 from mdc_env.core import BatchObstacles
-from mdc_env.infos import REWARD_KEYS
 from mdc_env.obstacles import Obstacle
 from mdc_env.scenarios import Episode, Scenario, make_scenario
 from mdc_env.sensors import SensorsConfig, parse_sensors
@@ -68,8 +42,7 @@ from mdc_env.stepping import (
 )
 from mdc_env.workspace import Workspace
 
-# ModuleVecEnv is reachable as an attribute (built lazily), not through ``import *``.
-__all__ = ["BatchedArmEnv", "make_vec_env", "module_vec_env_class"]
+__all__ = ["BatchedArmEnv"]
 
 
 class BatchedArmEnv:
@@ -134,6 +107,7 @@ class BatchedArmEnv:
         else:
             self.scenario = make_scenario(scenario, **overrides)
         self.num_arms = int(num_arms)
+        self.render_mode = None
         self.arm = self.scenario.arm
         self.num_modules = self.arm.num_modules
         self.control_dt = float(self.scenario.control_dt if control_dt is None else control_dt)
@@ -320,160 +294,3 @@ class BatchedArmEnv:
         if self.readings is None:
             raise RuntimeError("state() called before reset()")
         return core.global_state(self.readings, self.goal, self.healthy, self.constants)
-
-
-def module_vec_env_class() -> type:
-    """Build :class:`ModuleVecEnv` on stable-baselines3's ``VecEnv`` (imported here, lazily)."""
-    global _MODULE_VEC_ENV
-    if _MODULE_VEC_ENV is not None:
-        return _MODULE_VEC_ENV
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
-
-    class ModuleVecEnv(VecEnv):
-        """SB3 ``VecEnv`` over :class:`BatchedArmEnv` with one slot per module; see :mod:`mdc_env.vector`.
-
-        Args:
-            num_arms: arms simulated together; ``num_envs = num_arms · num_modules``.
-            scenario, seed, **kwargs: as :class:`BatchedArmEnv`.
-
-        ``seed(s)`` (what ``PPO(seed=s)`` calls) makes the next ``reset()`` reseed the
-        whole batch from ``s``; later episodes continue each arm's own generator.
-        """
-
-        render_mode = None
-
-        def __init__(self, num_arms: int, scenario: str | Scenario = "random_reach", **kwargs: Any) -> None:
-            self.batch = BatchedArmEnv(num_arms, scenario, **kwargs)
-            n = self.batch.num_modules
-            self.num_modules = n
-            super().__init__(num_arms * n, self.batch.observation_space, self.batch.action_space)
-            self._actions: np.ndarray | None = None
-            self._returns = np.zeros(num_arms)
-            self._lengths = np.zeros(num_arms, dtype=np.int64)
-            self._term_keys = REWARD_KEYS
-            self._term_sums = np.zeros((len(core.ALL_REWARD_TERMS), num_arms))  # episode sum of each term
-            self._contact_events = np.zeros(num_arms, dtype=np.int64)
-            self._contact_steps = np.zeros(num_arms, dtype=np.int64)
-            self._in_contact = np.zeros(num_arms, dtype=bool)  # at the last step (or reset) of each arm
-            self._t0 = time.time()
-
-        def _flat(self, observations: np.ndarray) -> np.ndarray:
-            return observations.reshape(-1, observations.shape[-1])
-
-        def reset(self) -> np.ndarray:
-            seed = self._seeds[0]
-            observations, infos = self.batch.reset(seed=seed)
-            self._reset_seeds()
-            self._returns[:] = 0.0
-            self._lengths[:] = 0
-            self._term_sums[:] = 0.0
-            self._contact_events[:] = 0
-            self._contact_steps[:] = 0
-            self._in_contact = infos["collisions"] > 0
-            self.reset_infos = [{} for _ in range(self.num_envs)]
-            return self._flat(observations)
-
-        def _add_to_episode_sums(self, step_infos: Mapping[str, np.ndarray]) -> None:
-            """Add a step's reward terms and contacts (its infos before any autoreset) to the episode sums."""
-            np.add(self._term_sums, [step_infos[key] for key in self._term_keys], out=self._term_sums)
-            touching = step_infos["collisions"] > 0
-            np.add(self._contact_events, touching > self._in_contact, out=self._contact_events)  # contact began
-            np.add(self._contact_steps, touching, out=self._contact_steps)
-            self._in_contact = touching
-
-        def _episode_statistics(self, arm: int, elapsed: float) -> dict[str, Any]:
-            """SB3's ``{r, l, t}`` of an arm's finished episode, with each reward term's sum and its contacts."""
-            episode: dict[str, Any] = {"r": float(self._returns[arm]), "l": int(self._lengths[arm]), "t": elapsed}
-            for name, sums in zip(core.ALL_REWARD_TERMS, self._term_sums, strict=True):
-                episode[f"r_{name}"] = float(sums[arm])
-            episode["contact_events"] = int(self._contact_events[arm])
-            episode["contact_time"] = float(self._contact_steps[arm] * self.batch.control_dt)
-            return episode
-
-        def step_async(self, actions: np.ndarray) -> None:
-            self._actions = np.asarray(actions, dtype=float).reshape(self.batch.num_arms, self.num_modules, 2)
-
-        def step_wait(self):
-            if self._actions is None:
-                raise RuntimeError("step_wait() called without step_async()")
-            observations, reward, terminated, truncated, infos = self.batch.step(self._actions)
-            self._actions = None
-            self._returns += reward
-            self._lengths += 1
-            n = self.num_modules
-            done = terminated | truncated
-            self._add_to_episode_sums(infos.get("final_info", infos))  # the step's own infos, not the next episode's
-            slot_infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-            if done.any():
-                final = infos["final_observation"]
-                succeeded = terminated & infos["final_info"]["is_success"]  # a contact may end it too
-                elapsed = round(time.time() - self._t0, 6)
-                for arm in np.flatnonzero(done):
-                    for module in range(n):
-                        slot_infos[arm * n + module] = {
-                            "terminal_observation": final[arm, module].copy(),
-                            "TimeLimit.truncated": bool(truncated[arm]),
-                        }
-                    # The reporting slot (module 0) carries the arm-episode statistics, once.
-                    slot_infos[arm * n]["is_success"] = bool(succeeded[arm])
-                    slot_infos[arm * n]["episode"] = self._episode_statistics(arm, elapsed)
-                self._returns[done] = 0.0
-                self._lengths[done] = 0
-                self._term_sums[:, done] = 0.0
-                self._contact_events[done] = 0
-                self._contact_steps[done] = 0
-                self._in_contact[done] = infos["collisions"][done] > 0  # the fresh episodes' start
-            return (
-                self._flat(observations),
-                np.repeat(reward.astype(np.float32), n),
-                np.repeat(done, n),
-                slot_infos,
-            )
-
-        def close(self) -> None:
-            pass
-
-        def _indices(self, indices: Any) -> Sequence[int]:
-            if indices is None:
-                return range(self.num_envs)
-            if isinstance(indices, int):
-                return [indices]
-            return list(indices)
-
-        def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-            value = getattr(self, attr_name) if attr_name == "render_mode" else getattr(self.batch, attr_name)
-            return [value for _ in self._indices(indices)]
-
-        def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-            setattr(self.batch, attr_name, value)
-
-        def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any):
-            result = getattr(self.batch, method_name)(*method_args, **method_kwargs)
-            return [result for _ in self._indices(indices)]
-
-        def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
-            return [False for _ in self._indices(indices)]
-
-    _MODULE_VEC_ENV = ModuleVecEnv
-    return ModuleVecEnv
-
-
-_MODULE_VEC_ENV: type | None = None
-
-
-def make_vec_env(num_arms: int, scenario: str | Scenario = "random_reach", **kwargs: Any) -> Any:
-    """A :class:`ModuleVecEnv` of ``num_arms`` kinematic arms (needs stable-baselines3).
-
-    ``kwargs`` are :class:`BatchedArmEnv`'s (``seed``, ``control_dt``, ``reward_weights``,
-    ``terminate_on_success``, ``terminate_on_contact``, ``neighbour_hops``, ``backend="kinematic"``)
-    and scenario overrides (``max_cycles``, …).
-    """
-    return module_vec_env_class()(num_arms, scenario, **kwargs)
-
-
-def __getattr__(name: str) -> Any:
-    # ``from mdc_env.vector import ModuleVecEnv`` builds the class on first use, so importing
-    # this module never needs stable-baselines3.
-    if name == "ModuleVecEnv":
-        return module_vec_env_class()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -669,7 +669,7 @@ def test_planner_on_an_unreachable_goal_says_so_in_one_line(capsys):
 
 def test_a_model_trained_with_neighbour_messages_runs_with_its_cards_env_kwargs(tmp_path):
     stable_baselines3 = pytest.importorskip("stable_baselines3")
-    from mdc_env.vector import make_vec_env
+    from mdc_training.bridge import make_vec_env
 
     # neighbour_hops=2 on six modules: 54 entries per module, also the size of the arm's global state.
     venv = make_vec_env(num_arms=1, scenario="random_reach", neighbour_hops=2)

@@ -83,7 +83,7 @@ def test_batched_env_infos_hold_one_number_per_arm_under_the_parallel_env_keys()
 
 def test_module_vec_env_slot_infos_are_flat_apart_from_sb3_entries():
     pytest.importorskip("stable_baselines3")
-    from mdc_env.vector import make_vec_env
+    from mdc_training.bridge import make_vec_env
 
     venv = make_vec_env(num_arms=2, scenario="random_reach", seed=0, max_cycles=5)
     venv.reset()

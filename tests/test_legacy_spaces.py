@@ -12,7 +12,7 @@ from gymnasium import spaces  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 
 from mdc_baselines.legacy_spaces import contains_space, space_overrides  # noqa: E402
-from mdc_env.vector import make_vec_env  # noqa: E402
+from mdc_training.bridge import make_vec_env  # noqa: E402
 
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "ppo_shared_random_reach.zip"
 

@@ -300,8 +300,7 @@ def test_batched_env_messages_equal_the_single_env():
 
 def test_sb3_vec_envs_take_their_observation_size_from_the_env():
     pytest.importorskip("stable_baselines3")
-    from mdc_env.vector import make_vec_env
-    from mdc_training.bridge import ModuleVecEnv
+    from mdc_training.bridge import ModuleVecEnv, make_vec_env
 
     batched = make_vec_env(2, "random_reach", seed=0, max_cycles=3, neighbour_hops=2)
     assert batched.observation_space.shape == (54,)

@@ -191,7 +191,7 @@ def test_batched_options_off_are_bitwise_the_default():
 
 def test_module_vec_env_episode_statistics_sum_the_terms_and_count_contacts():
     pytest.importorskip("stable_baselines3")
-    from mdc_env.vector import make_vec_env
+    from mdc_training.bridge import make_vec_env
 
     kwargs = {"seed": 0, "obstacles": (BAR_ABOVE,), "max_cycles": len(LIFT_PLAN), "reward_weights": AVOID}
     venv = make_vec_env(1, "paper_reach", **kwargs)
@@ -229,7 +229,7 @@ def test_module_vec_env_episode_statistics_sum_the_terms_and_count_contacts():
 
 def test_module_vec_env_counts_a_contact_ended_episode_as_no_success():
     pytest.importorskip("stable_baselines3")
-    from mdc_env.vector import make_vec_env
+    from mdc_training.bridge import make_vec_env
 
     venv = make_vec_env(1, "paper_reach", seed=0, obstacles=(BAR_ABOVE,), terminate_on_contact=True)
     venv.reset()

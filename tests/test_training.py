@@ -298,7 +298,6 @@ def test_summary_counts_time_to_goal_over_successes_only():
 
 
 def test_batched_kinematic_vec_env_trains_through_the_cli(tmp_path):
-    pytest.importorskip("mdc_env.vector")
     _run(tmp_path, "--timesteps", "1000", *TINY, "--vec", "batched")
     run = tmp_path / "ppo" / "random_reach_1"
     assert yaml.safe_load((run / "config.yml").read_text())["hyperparams"]["vec"] == "batched"
@@ -359,8 +358,6 @@ def test_paired_comparison_counts_failures_as_never():
 
 @pytest.mark.parametrize("vec", ["arms", "batched"])
 def test_mixed_module_counts_train_one_policy(tmp_path, vec):
-    if vec == "batched":
-        pytest.importorskip("mdc_env.vector")
     params = train_mod.load_hyperparams(
         train_mod.hyperparams_path("ppo", "shared"),
         "random_reach",

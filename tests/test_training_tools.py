@@ -25,8 +25,6 @@ from mdc_training import curriculum  # noqa: E402
 from mdc_training import train as train_mod  # noqa: E402
 from mdc_training.sweep import parse_seeds  # noqa: E402
 
-pytest.importorskip("mdc_env.vector")
-
 ROLLOUT = 384  # 32 steps x 2 arms x 6 modules
 # A few rollouts of 2 batched kinematic arms with short episodes; no evaluation unless a test asks.
 TINY = ["--vec", "batched", "--arms", "2", "--eval-episodes", "0", "--eval-freq", "1000000000"]
@@ -326,11 +324,11 @@ def test_bad_module_conveniences_are_refused_naming_the_field():
 
 
 def test_with_the_new_options_off_the_training_env_steps_as_before():
-    from mdc_env import vector
+    from mdc_training.bridge import make_vec_env
 
     params = {"vec": "batched", "n_arms": 3, "env_kwargs": {"max_cycles": 6}}
     ours = train_mod.build_env("shared", "random_reach", params)
-    direct = vector.make_vec_env(num_arms=3, scenario="random_reach", max_cycles=6)
+    direct = make_vec_env(num_arms=3, scenario="random_reach", max_cycles=6)
     rng = np.random.default_rng(0)
     try:
         for venv in (ours, direct):

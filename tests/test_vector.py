@@ -111,9 +111,9 @@ def test_batched_env_rejects_bad_actions():
 
 def test_module_vec_env_slots_are_modules_with_sb3_episode_infos():
     pytest.importorskip("stable_baselines3")
-    from mdc_env.vector import ModuleVecEnv
+    from mdc_training.bridge import ModuleVecEnv
 
-    venv = ModuleVecEnv(num_arms=2, scenario="random_reach", seed=0, max_cycles=3)
+    venv = ModuleVecEnv({"scenario": "random_reach", "seed": 0, "max_cycles": 3}, num_arms=2, batched=True)
     assert venv.num_envs == 12
     obs = venv.reset()
     assert obs.shape == (12, 18)
@@ -140,7 +140,7 @@ def test_module_vec_env_trains_sb3_ppo_and_reseeds():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
 
-    from mdc_env.vector import make_vec_env
+    from mdc_training.bridge import make_vec_env
 
     venv = make_vec_env(num_arms=2, scenario="random_reach", max_cycles=10, backend="kinematic")
     venv.seed(11)

@@ -1,4 +1,7 @@
-"""The engine of :class:`mdc_training.bridge.ModuleVecEnv`: several arms stepped in one process.
+"""The engines of :class:`mdc_training.bridge.ModuleVecEnv`: several arms stepped in one process.
+
+:class:`ArmGroup` steps PettingZoo envs one by one (any backend; also in subprocess workers);
+:class:`BatchedGroup` steps one numpy-batched :class:`mdc_env.vector.BatchedArmEnv` (kinematic).
 
 Kept free of torch and stable-baselines3 so that subprocess workers (started with
 ``spawn``/``forkserver``) import only numpy, PettingZoo and the env.
@@ -16,9 +19,12 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from mdc_env.core import ALL_REWARD_TERMS
+from mdc_env.infos import REWARD_KEYS
+from mdc_env.vector import BatchedArmEnv
 from mdc_training.evaluation import EpisodeTally
 
-__all__ = ["ArmGroup", "EnvFactory", "ObservationFn", "serve", "worker"]
+__all__ = ["ArmGroup", "BatchedGroup", "EnvFactory", "ObservationFn", "serve", "worker"]
 
 #: ``(N, D) → (N, D')`` applied to every arm's observation matrix (e.g. :func:`mdc_training.features.with_error_features`).
 ObservationFn = Callable[[np.ndarray], np.ndarray]
@@ -179,8 +185,138 @@ class ArmGroup:
             env.close()
 
 
+class BatchedGroup:
+    """The arms of one :class:`mdc_env.vector.BatchedArmEnv` behind :class:`ArmGroup`'s interface:
+    the engine of ``ModuleVecEnv(..., batched=True)`` (numpy-batched kinematic arms, in this process).
+
+    Args:
+        env_kwargs: the :class:`~mdc_env.vector.BatchedArmEnv` keywords of every arm (``scenario``,
+            ``seed``, scenario overrides, ``comms``, ``sensors``, …); all arms share them.
+        num_arms: ``B``.
+        observation_fn: optional ``(N, D) → (N, D')`` map applied to each arm's observations.
+
+    Slot ``k`` is module ``k % N`` of arm ``k // N``. A reset seeds the whole batch from its first
+    slot's seed (later episodes continue each arm's generator). Slot infos are empty but at an arm's
+    episode end: each of its slots then holds ``terminal_observation`` and ``TimeLimit.truncated``, its
+    reporting slot (module 0) ``is_success`` and ``episode`` (``r``, ``l``, ``t``, ``r_<term>``,
+    ``contact_events``, ``contact_time``), counted as :class:`ArmGroup` counts them.
+    """
+
+    def __init__(
+        self, env_kwargs: Mapping[str, Any], num_arms: int, observation_fn: ObservationFn | None = None
+    ) -> None:
+        kwargs = dict(env_kwargs)
+        scenario = kwargs.pop("scenario", "random_reach")
+        self.batch = BatchedArmEnv(num_arms, scenario, **kwargs)
+        self.observation_fn = observation_fn
+        b, n = self.batch.num_arms, self.batch.num_modules
+        self.sizes = [n] * b
+        self.num_slots = b * n
+        self._returns = np.zeros(b)
+        self._lengths = np.zeros(b, dtype=np.int64)
+        self._term_sums = np.zeros((len(ALL_REWARD_TERMS), b))  # episode sum of each term
+        self._contact_events = np.zeros(b, dtype=np.int64)
+        self._contact_steps = np.zeros(b, dtype=np.int64)
+        self._in_contact = np.zeros(b, dtype=bool)  # at the last step (or reset) of each arm
+        self._t_start = time.perf_counter()
+
+    def spaces(self) -> tuple[spaces.Box, spaces.Box]:
+        obs_space = self.batch.observation_space
+        if self.observation_fn is not None:
+            sample = self.observation_fn(np.zeros((1, *obs_space.shape), dtype=obs_space.dtype))
+            obs_space = spaces.Box(-np.inf, np.inf, sample.shape[1:], np.float32)
+        return obs_space, self.batch.action_space
+
+    def _flat(self, observations: np.ndarray) -> np.ndarray:
+        if self.observation_fn is not None:
+            observations = np.stack([self.observation_fn(arm) for arm in observations])
+        return observations.reshape(self.num_slots, -1)
+
+    def reset(
+        self, seeds: Sequence[int | None], options: Sequence[Mapping[str, Any] | None]
+    ) -> tuple[np.ndarray, list[dict]]:
+        """Reset every arm, the batch seeded from the first slot's seed; ``options`` are not taken."""
+        if any(options):
+            raise ValueError("the batched env takes no reset options; use --vec arms for per-arm options")
+        observations, infos = self.batch.reset(seed=seeds[0])
+        self._returns[:] = 0.0
+        self._lengths[:] = 0
+        self._term_sums[:] = 0.0
+        self._contact_events[:] = 0
+        self._contact_steps[:] = 0
+        self._in_contact = infos["collisions"] > 0
+        return self._flat(observations), [{} for _ in range(self.num_slots)]
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict], list[dict]]:
+        """Step every arm (autoreset); returns as :meth:`ArmGroup.step`."""
+        b, n = self.batch.num_arms, self.batch.num_modules
+        arm_actions = np.asarray(actions, dtype=float).reshape(b, n, 2)
+        observations, reward, terminated, truncated, infos = self.batch.step(arm_actions)
+        self._returns += reward
+        self._lengths += 1
+        done = terminated | truncated
+        self._add_to_episode_sums(infos.get("final_info", infos))  # the step's own infos, not the next episode's
+        slot_infos: list[dict[str, Any]] = [{} for _ in range(self.num_slots)]
+        if done.any():
+            final = self._flat(infos["final_observation"])
+            succeeded = terminated & infos["final_info"]["is_success"]  # a contact may end it too
+            elapsed = round(time.perf_counter() - self._t_start, 6)
+            for arm in np.flatnonzero(done):
+                for slot in range(arm * n, (arm + 1) * n):
+                    slot_infos[slot] = {
+                        "terminal_observation": final[slot].copy(),
+                        "TimeLimit.truncated": bool(truncated[arm]),
+                    }
+                # The reporting slot (module 0) carries the arm-episode statistics, once.
+                slot_infos[arm * n]["is_success"] = bool(succeeded[arm])
+                slot_infos[arm * n]["episode"] = self._episode_statistics(arm, elapsed)
+            self._returns[done] = 0.0
+            self._lengths[done] = 0
+            self._term_sums[:, done] = 0.0
+            self._contact_events[done] = 0
+            self._contact_steps[done] = 0
+            self._in_contact[done] = infos["collisions"][done] > 0  # the fresh episodes' start
+        rewards = np.repeat(reward.astype(np.float32), n)
+        return self._flat(observations), rewards, np.repeat(done, n), slot_infos, [{} for _ in range(self.num_slots)]
+
+    def _add_to_episode_sums(self, step_infos: Mapping[str, np.ndarray]) -> None:
+        """Add a step's reward terms and contacts (its infos before any autoreset) to the episode sums."""
+        np.add(self._term_sums, [step_infos[key] for key in REWARD_KEYS], out=self._term_sums)
+        touching = step_infos["collisions"] > 0
+        np.add(self._contact_events, touching > self._in_contact, out=self._contact_events)  # contact began
+        np.add(self._contact_steps, touching, out=self._contact_steps)
+        self._in_contact = touching
+
+    def _episode_statistics(self, arm: int, elapsed: float) -> dict[str, Any]:
+        """SB3's ``{r, l, t}`` of an arm's finished episode, with each reward term's sum and its contacts."""
+        episode: dict[str, Any] = {"r": float(self._returns[arm]), "l": int(self._lengths[arm]), "t": elapsed}
+        for name, sums in zip(ALL_REWARD_TERMS, self._term_sums, strict=True):
+            episode[f"r_{name}"] = float(sums[arm])
+        episode["contact_events"] = int(self._contact_events[arm])
+        episode["contact_time"] = float(self._contact_steps[arm] * self.batch.control_dt)
+        return episode
+
+    # -- attribute access: one batch, the same value for every arm ------------------------------
+    def get_attr(self, name: str, arms: Iterable[int]) -> list[Any]:
+        value = getattr(self.batch, name)
+        return [value for _ in arms]
+
+    def set_attr(self, name: str, value: Any, arms: Iterable[int]) -> None:
+        setattr(self.batch, name, value)
+
+    def env_method(self, name: str, args: tuple, kwargs: dict, arms: Iterable[int]) -> list[Any]:
+        result = getattr(self.batch, name)(*args, **kwargs)
+        return [result for _ in arms]
+
+    def render(self) -> list[np.ndarray | None]:
+        return [None] * self.batch.num_arms
+
+    def close(self) -> None:
+        pass
+
+
 # -- subprocess workers ---------------------------------------------------------------------
-def serve(group: ArmGroup, command: str, payload: Any) -> Any:
+def serve(group: ArmGroup | BatchedGroup, command: str, payload: Any) -> Any:
     """Run one command on ``group`` (shared by in-process and subprocess groups)."""
     if command == "step":
         return group.step(payload)

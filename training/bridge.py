@@ -19,6 +19,9 @@ Properties (each has a test in ``tests/test_bridge.py``):
   new episode's first one (``reset_infos`` holds its reset infos), as in SB3.
 * **Several arms, several processes.** ``num_arms`` arms are split over
   ``num_workers`` subprocesses (``forkserver``/``spawn``; 0 = in this process).
+* **Or one batch.** ``batched=True`` (or :func:`make_vec_env`) steps the arms together as one
+  numpy-batched kinematic :class:`mdc_env.vector.BatchedArmEnv` (``comms=`` and ``sensors=``
+  included), many times faster; the slots, rewards, dones and episode statistics are the same.
 * **Episode statistics.** At an arm's episode end its *reporting slot* (the base
   module, ``module_0``) carries ``infos[i]["episode"] = {"r": return, "l": steps,
   "t": seconds, ...}`` — the team return of the arm, as SB3's ``Monitor`` would report —
@@ -44,16 +47,19 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from mdc_training.arms import ArmGroup, EnvFactory, ObservationFn, serve, worker
+from mdc_env.scenarios import Scenario
+from mdc_env.vector import BatchedArmEnv
+from mdc_training.arms import ArmGroup, BatchedGroup, EnvFactory, ObservationFn, serve, worker
 
-__all__ = ["ArmGroup", "ModuleVecEnv", "ObservationFn", "default_start_method"]
+__all__ = ["ArmGroup", "ModuleVecEnv", "ObservationFn", "default_start_method", "make_vec_env"]
 
 
 class _LocalGroup:
-    """An :class:`ArmGroup` in this process behind the same request/reply interface as a worker."""
+    """An :class:`ArmGroup` or a :class:`BatchedGroup` in this process behind the same request/reply
+    interface as a worker."""
 
-    def __init__(self, group_args: tuple) -> None:
-        self.group = ArmGroup(*group_args)
+    def __init__(self, group: ArmGroup | BatchedGroup) -> None:
+        self.group = group
         self._reply: Any = None
 
     def send(self, command: str, payload: Any = None) -> None:
@@ -108,6 +114,10 @@ class ModuleVecEnv(VecEnv):
         observation_fn: optional ``(N, D) → (N, D')`` map of each arm's observation matrix;
             must be picklable with ``spawn`` (a module-level function).
         env_factory: builds one arm's ParallelEnv from its keyword dict (module-level callable).
+        batched: step the arms as one numpy-batched kinematic :class:`mdc_env.vector.BatchedArmEnv`
+            (:class:`mdc_training.arms.BatchedGroup`; ``env_kwargs`` one dict of its keywords, ``seed``
+            included; in this process) instead of one PettingZoo env each. Its slot infos are empty but
+            at episode ends (then as above), and a reset seeds the whole batch from ``seed(s)``'s ``s``.
 
     Attributes:
         arm_sizes: modules per arm; arm ``k`` owns slots ``arm_slices[k]``.
@@ -122,16 +132,25 @@ class ModuleVecEnv(VecEnv):
         start_method: str | None = None,
         observation_fn: ObservationFn | None = None,
         env_factory: EnvFactory | None = None,
+        batched: bool = False,
     ) -> None:
         per_arm = self._per_arm_kwargs(env_kwargs, num_arms)
         if num_workers < 0:
             raise ValueError(f"num_workers must be >= 0, got {num_workers}")
         self.num_arms = len(per_arm)
         self.num_workers = min(int(num_workers), self.num_arms)
+        if batched and (self.num_workers or env_factory is not None or not isinstance(env_kwargs, Mapping | None)):
+            raise ValueError(
+                "batched=True runs one batch of identical arms in this process: one env_kwargs dict, "
+                "no num_workers, no env_factory"
+            )
         chunks = np.array_split(np.arange(self.num_arms), max(self.num_workers, 1))
         self._arm_chunks = [list(map(int, c)) for c in chunks if len(c)]
-        if self.num_workers == 0:
-            self._groups: list[_LocalGroup | _RemoteGroup] = [_LocalGroup((per_arm, env_factory, observation_fn))]
+        self._groups: list[_LocalGroup | _RemoteGroup]
+        if batched:
+            self._groups = [_LocalGroup(BatchedGroup(per_arm[0], self.num_arms, observation_fn))]
+        elif self.num_workers == 0:
+            self._groups = [_LocalGroup(ArmGroup(per_arm, env_factory, observation_fn))]
         else:
             method = start_method or default_start_method()
             if method == "fork":
@@ -269,9 +288,27 @@ class ModuleVecEnv(VecEnv):
         """The arm that owns ``slot``."""
         return int(self._slot_arm[slot])
 
+    @property
+    def batch(self) -> BatchedArmEnv:
+        """The :class:`~mdc_env.vector.BatchedArmEnv` of a ``batched=True`` VecEnv."""
+        group = self._groups[0]
+        if not isinstance(group, _LocalGroup) or not isinstance(group.group, BatchedGroup):
+            raise AttributeError("only a ModuleVecEnv made with batched=True has a batch")
+        return group.group.batch
+
     def __del__(self) -> None:
         # Workers are daemons; closing here only tidies up when the user forgot close().
         try:
             self.close()
         except Exception:  # interpreter shutdown may have torn down the pipes already
             pass
+
+
+def make_vec_env(num_arms: int, scenario: str | Scenario = "random_reach", **kwargs: Any) -> ModuleVecEnv:
+    """A ``batched=True`` :class:`ModuleVecEnv` of ``num_arms`` kinematic arms (what ``--vec batched`` trains on).
+
+    ``kwargs`` are :class:`~mdc_env.vector.BatchedArmEnv`'s (``seed``, ``control_dt``, ``reward_weights``,
+    ``terminate_on_success``, ``terminate_on_contact``, ``neighbour_hops``, ``comms``, ``sensors``,
+    ``backend="kinematic"``) and scenario overrides (``max_cycles``, …).
+    """
+    return ModuleVecEnv({"scenario": scenario, **kwargs}, num_arms=num_arms, batched=True)

@@ -63,6 +63,7 @@ from mdc_env.arguments import env_arguments
 from mdc_training import callbacks as training_callbacks
 from mdc_training import curriculum, randomisation, sweep
 from mdc_training.bridge import ModuleVecEnv, default_start_method
+from mdc_training.bridge import make_vec_env as make_batched_vec_env
 from mdc_training.callbacks import ComparisonEvalCallback, TimeEstimateCallback, TqdmProgressCallback, mdc_evaluator
 from mdc_training.cli import ENGINES
 from mdc_training.evaluation import run_gym_episodes, run_module_episodes, shared_actor
@@ -226,12 +227,8 @@ def resolved(kwargs: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _batched_vec_env(kwargs: Mapping[str, Any], num_arms: int) -> VecEnv:
-    """The numpy-batched kinematic VecEnv of :mod:`mdc_env.vector`, if that module exists."""
-    try:
-        from mdc_env import vector
-    except ImportError as exc:
-        raise SystemExit("--vec batched needs mdc_env/vector.py (the batched kinematic backend)") from exc
-    return vector.make_vec_env(num_arms=num_arms, **resolved(kwargs))
+    """The numpy-batched kinematic VecEnv (:func:`mdc_training.bridge.make_vec_env`)."""
+    return make_batched_vec_env(num_arms=num_arms, **resolved(kwargs))
 
 
 def build_env(env: str, scenario: str, params: Mapping[str, Any], stage: curriculum.Stage | None = None) -> VecEnv:
@@ -263,7 +260,7 @@ def _base_env(env: str, scenario: str, params: Mapping[str, Any], stage: curricu
         randomise = params.get("domain_randomisation")
         batched = params.get("vec", "arms") == "batched"
         if randomise and batched:
-            raise SystemExit("mdc-train: domain_randomisation needs --vec arms (the batched env has no comms model)")
+            raise SystemExit("mdc-train: domain_randomisation needs --vec arms (it draws each arm its own models)")
         return _shared_env(parts, batched, workers, start_method, randomise)
     env_id = ENV_IDS[env]
     n_envs = int(params.get("n_envs", 1))
