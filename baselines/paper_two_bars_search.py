@@ -50,8 +50,8 @@ from mdc_env.scenarios import (
     OBSTACLE_CONTROL_DT,
     PAPER_TWO_BARS,
     PAPER_TWO_BARS_START,
-    _uniform_bend_pose,
     make_scenario,
+    uniform_bend_pose,
 )
 
 __all__ = [
@@ -132,7 +132,7 @@ def _initial_guess(rng: np.random.Generator, arm: ArmSpec, bent: np.ndarray) -> 
 def start_poses(seed: int, arm: ArmSpec, target: np.ndarray, obstacles: Sequence[Obstacle]) -> Iterator[np.ndarray]:
     """Valid start poses in a seeded order: end effector at ``target``, joints in range, clear of the shells."""
     rng = np.random.default_rng(seed)
-    bent = _uniform_bend_pose(arm, target)
+    bent = uniform_bend_pose(arm, target)
     while True:
         pose = solve_start_pose(arm, _initial_guess(rng, arm, bent), target)
         if pose is not None and clear_of_shells(arm, pose, obstacles):

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from mdc_env.actuators import _braking_speed
+from mdc_env.actuators import braking_speed
 from mdc_env.arm import ArmSpec
 from mdc_env.core import OBS, ArmConstants, BatchObstacles, frames, geometry
 from mdc_env.obstacles import Obstacle
@@ -426,7 +426,7 @@ def _segment_rates(delta: np.ndarray, max_velocity: np.ndarray, max_acceleration
     sigma = rate = 0.0
     while 1.0 - sigma > 1e-12:
         room = 1.0 - sigma
-        brake = float(_braking_speed(np.array(room), np.array(acceleration), dt))
+        brake = float(braking_speed(np.array(room), np.array(acceleration), dt))
         rate = min(rate_limit, rate + acceleration * dt, brake, room / dt)
         rates.append(rate)
         sigma += rate * dt

@@ -34,7 +34,7 @@ import pybullet
 
 import mdc_env
 from benchmarks._timing import interleaved_samples, per_unit, print_machine, round_ratios
-from mdc_env.sim.pybullet import _GLOBAL_CFM
+from mdc_env.sim.pybullet import GLOBAL_CFM
 
 SCENARIO = "paper_two_bars_clear"
 
@@ -61,7 +61,7 @@ def _commanded_velocities(physics_dt: float, actions) -> list[tuple[list[float],
     for act in actions:
         env.step(act)
         sim = env._sim
-        cfm = _GLOBAL_CFM if sim._regularized else 0.0  # PyBullet does not report it back
+        cfm = GLOBAL_CFM if sim._regularized else 0.0  # PyBullet does not report it back
         out.append((sim.joint_state()[1].reshape(-1).tolist(), cfm, sim._torque_mode))
     env.close()
     return out

@@ -31,7 +31,7 @@ import mdc_env
 from benchmarks._timing import interleaved, per_unit, print_machine
 from mdc_env.infos import point
 from mdc_env.obstacles import Bar, Sphere
-from mdc_env.sim.pybullet import PyBulletSim, _quiet_stdout
+from mdc_env.sim.pybullet import PyBulletSim, quiet_stdout
 
 CONTROL_DT = 0.1
 #: The setting the cost ratios are relative to: (solver, physics_dt, solver_iterations).
@@ -45,7 +45,7 @@ class _SequentialImpulseSim(PyBulletSim):
         super().build(arm, obstacles)
         import pybullet
 
-        with _quiet_stdout():  # PyBullet prints "switched solver" on every switch
+        with quiet_stdout():  # PyBullet prints "switched solver" on every switch
             self._client.setPhysicsEngineParameter(constraintSolverType=pybullet.CONSTRAINT_SOLVER_LCP_SI)
 
 

@@ -19,10 +19,10 @@ import numpy as np
 
 from mdc_env import kernels
 
-__all__ = ["limit_velocity"]
+__all__ = ["braking_speed", "limit_velocity"]
 
 
-def _braking_speed(room: np.ndarray, a_max: np.ndarray, dt: float) -> np.ndarray:
+def braking_speed(room: np.ndarray, a_max: np.ndarray, dt: float) -> np.ndarray:
     """Largest speed from which the steps ``v, v − h, v − 2h, …`` (``h = a·dt``) stop within ``room`` (rad).
 
     The distance covered from ``v`` in ``[m·h, (m+1)·h)`` is ``dt·((m+1)·v − h·m(m+1)/2)``; inverting it
@@ -49,18 +49,17 @@ def limit_velocity(
     ``joint_limit``, ``max_velocity`` and ``max_acceleration`` may be ``(N, 1)`` per module.
     ``healthy`` (``(..., N)`` bool) zeroes the command of failed modules.
     """
-    compiled = kernels.compiled
-    if compiled is not None and _per_module_shapes(target, q, qd, joint_limit, max_velocity, max_acceleration, healthy):
-        out = np.empty(target.shape)
-        arrays = [target, q, qd, joint_limit, max_velocity, max_acceleration]
-        try:  # the env's own arrays are laid out as the kernel takes them
-            compiled.limit_velocity(*arrays, float(dt), healthy, out)
-        except TypeError:  # views, other dtypes: converted first
-            arrays = [np.ascontiguousarray(a, dtype=float) for a in arrays]
-            mask = None if healthy is None else np.ascontiguousarray(healthy, dtype=bool)
-            compiled.limit_velocity(*arrays, float(dt), mask, out)
-        return out
-    return _limit_velocity_numpy(target, q, qd, joint_limit, max_velocity, max_acceleration, dt, healthy)
+    if not _per_module_shapes(target, q, qd, joint_limit, max_velocity, max_acceleration, healthy):
+        return _limit_velocity_numpy(target, q, qd, joint_limit, max_velocity, max_acceleration, dt, healthy)
+    out = np.empty(target.shape)
+    arrays = [target, q, qd, joint_limit, max_velocity, max_acceleration]
+    try:  # the env's own arrays are laid out as the kernel takes them
+        kernels.compiled.limit_velocity(*arrays, float(dt), healthy, out)
+    except TypeError:  # views, other dtypes: converted first
+        arrays = [np.ascontiguousarray(a, dtype=float) for a in arrays]
+        mask = None if healthy is None else np.ascontiguousarray(healthy, dtype=bool)
+        kernels.compiled.limit_velocity(*arrays, float(dt), mask, out)
+    return out
 
 
 def _per_module_shapes(target, q, qd, joint_limit, max_velocity, max_acceleration, healthy) -> bool:
@@ -97,9 +96,12 @@ def _limit_velocity_numpy(
     dv = max_acceleration * dt
     v = np.minimum(np.maximum(v, qd - dv), qd + dv)
     # Room to the upper and the lower stop in one call (elementwise the same as two).
-    up, down = _braking_speed(np.array((joint_limit - q, joint_limit + q)), max_acceleration, dt)
+    up, down = braking_speed(np.array((joint_limit - q, joint_limit + q)), max_acceleration, dt)
     v = np.minimum(v, np.maximum(up, 0.0))
     v = np.maximum(v, -np.maximum(down, 0.0))
     if healthy is not None:
         v = np.where(healthy[..., None], v, 0.0)
     return v
+
+
+limit_velocity = kernels.choose("limit_velocity", limit_velocity, _limit_velocity_numpy)

@@ -27,6 +27,7 @@ import numpy as np
 
 from mdc_env import kernels
 from mdc_env.arm import ArmSpec
+from mdc_env.kinematics import forward_kinematics
 from mdc_env.obstacles import Obstacle, obstacle_arrays
 
 __all__ = [
@@ -97,8 +98,6 @@ DEFAULT_REWARD_WEIGHTS: dict[str, float] = {
     "clearance": 0.0,
 }
 
-#: Tolerance (rad) under which a joint counts as sitting at its range limit.
-_SATURATION_TOLERANCE = 1e-6
 #: Where padding obstacles sit (m): far enough never to be sensed, finite to keep the arithmetic clean.
 _FAR = 1e6
 
@@ -263,54 +262,13 @@ class Readings:
 
 
 # -- kinematics --------------------------------------------------------------------------------------
-#: Batch size from which :func:`frames` composes module rotations one product per module.
-_SEQUENTIAL_PRODUCT_MIN_BATCH = 32
-
-
 def frames(angles: np.ndarray, constants: ArmConstants) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World frames of ``B`` arms: rotations ``(B, N, 3, 3)``, origins ``(B, N, 3)``, end effectors ``(B, 3)``.
 
-    Same convention and result as :func:`mdc_env.kinematics.forward_kinematics`
-    (``F_i = F_{i−1} · Trans(0, 0, l_{i−1}) · Ry(θy_i) · Rx(θx_i)``), written for few
-    numpy calls: one ``cos``/``sin`` for all joints, a prefix product for the rotations
-    (by doubling for small batches) and a cumulative sum for the origins.
+    :func:`mdc_env.kinematics.forward_kinematics` (the one numpy forward kinematics, the reference of
+    the kernels' ``frames_one``) with the arm's lengths and base.
     """
-    b, n = angles.shape[0], angles.shape[1]
-    c = np.cos(angles)
-    s = np.sin(angles)
-    ca, cb = c[..., 0], c[..., 1]
-    sa, sb = s[..., 0], s[..., 1]
-    local = np.empty((b, n, 3, 3))
-    local[..., 0, 0] = cb
-    local[..., 0, 1] = sb * sa
-    local[..., 0, 2] = sb * ca
-    local[..., 1, 0] = 0.0
-    local[..., 1, 1] = ca
-    local[..., 1, 2] = -sa
-    local[..., 2, 0] = -sb
-    local[..., 2, 1] = cb * sa
-    local[..., 2, 2] = cb * ca
-    # Inclusive prefix product R_i = R_base · L_0 ⋯ L_i. Few arms: by doubling (Hillis–Steele),
-    # ⌈log₂ N⌉ batched products instead of N − 1, as numpy's per-call cost dominates. Many arms:
-    # one product per module, since doubling multiplies about twice as many matrices in all
-    # (measured crossover near 32 arms: 2× faster at 256 arms, 1.6× slower for one).
-    np.matmul(constants.base_rotation, local[:, 0], out=local[:, 0])
-    rotations = local
-    if b >= _SEQUENTIAL_PRODUCT_MIN_BATCH:
-        for i in range(1, n):
-            np.matmul(rotations[:, i - 1], rotations[:, i], out=rotations[:, i])
-    else:
-        shift = 1
-        while shift < n:
-            rotations[:, shift:] = rotations[:, :-shift] @ rotations[:, shift:]
-            shift *= 2
-    # Trans(0, 0, l_{i-1}) in the parent's frame: origins are the base plus the running sum of z axes × lengths.
-    steps = np.cumsum(rotations[..., :, 2] * constants.lengths[:, None], axis=1)  # (B, N, 3)
-    origins = np.empty((b, n, 3))
-    origins[:, 0] = constants.base_position
-    np.add(constants.base_position, steps[:, :-1], out=origins[:, 1:])
-    end_effector = constants.base_position + steps[:, -1]
-    return rotations, origins, end_effector
+    return forward_kinematics(angles, constants.lengths, constants.base_rotation, constants.base_position)
 
 
 def _link_axis_to_obstacles(
@@ -392,53 +350,17 @@ class Geometry:
 
 def geometry(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles) -> Geometry:
     """Frames and link ↔ obstacle geometry of ``B`` arms at ``angles`` ``(B, N, 2)`` rad."""
-    compiled = kernels.compiled
-    if compiled is None:
-        return _geometry_numpy(angles, constants, obstacles)
     angles = np.ascontiguousarray(angles, dtype=float)
     pose = _empty_geometry(angles.shape[0], angles.shape[1], obstacles.count)
-    compiled.geometry(*_geometry_inputs(angles, constants, obstacles), *_geometry_outputs(pose))
+    kernels.compiled.geometry(
+        angles, *kernels.geometry_constants(constants, obstacles), *kernels.geometry_outputs(pose)
+    )
     return pose
 
 
 def _empty_geometry(b: int, n: int, m: int) -> Geometry:
     """Uninitialised :class:`Geometry` arrays for ``b`` arms, ``n`` modules, ``m`` obstacles (kernel outputs)."""
     return Geometry(np.empty((b, n, 3, 3)), np.empty((b, n, 3)), np.empty((b, 3)), *np.empty((3, b, n, m)))
-
-
-def _geometry_inputs(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles) -> tuple:
-    """The compiled ``geometry``/``read`` kernels' first eight arguments, in their order."""
-    return (angles, *_geometry_constants(constants, obstacles))
-
-
-def _geometry_constants(constants: ArmConstants, obstacles: BatchObstacles) -> tuple:
-    """The ``geometry``/``read`` kernels' arguments after the angles: the arm's and obstacles' constants."""
-    return (
-        constants.lengths,
-        constants.base_rotation,
-        constants.base_position,
-        obstacles.starts,
-        obstacles.directions,
-        obstacles.radii,
-        obstacles.valid,
-    )
-
-
-def _sense_constants(constants: ArmConstants) -> tuple:
-    """The ``sense``/``read`` kernels' arm constants: link radii, sensor ranges, joint limits, saturation tolerance."""
-    return (constants.radii, constants.sensor_range, constants.joint_limit, _SATURATION_TOLERANCE)
-
-
-def _geometry_outputs(pose: Geometry) -> tuple:
-    """The arrays the compiled kernels write a :class:`Geometry` into, in their order."""
-    return (
-        pose.rotations,
-        pose.origins,
-        pose.end_effector,
-        pose.axis_distance,
-        pose.axis_parameter,
-        pose.core_parameter,
-    )
 
 
 def _geometry_numpy(angles: np.ndarray, constants: ArmConstants, obstacles: BatchObstacles) -> Geometry:
@@ -449,6 +371,9 @@ def _geometry_numpy(angles: np.ndarray, constants: ArmConstants, obstacles: Batc
         return Geometry(rotations, origins, ee, np.zeros((b, n, 0)), np.zeros((b, n, 0)), np.zeros((b, n, 0)))
     s, t, axis_distance = _link_axis_to_obstacles(rotations, origins, constants, obstacles)
     return Geometry(rotations, origins, ee, axis_distance, s, t)
+
+
+geometry = kernels.choose("geometry", geometry, _geometry_numpy)
 
 
 def _sensed_points(
@@ -516,11 +441,6 @@ def read(
     computed (the kinematic backend has it), and is used instead of recomputing it.
     """
     compiled = kernels.compiled
-    if compiled is None:
-        if pose is None:
-            pose = geometry(angles, constants, obstacles)
-        sensors = _sensors_numpy(angles, goal, constants, obstacles, pose)
-        return _readings(angles, velocities, contacts, pose, *sensors)
     angles = np.ascontiguousarray(angles, dtype=float)
     goal = np.ascontiguousarray(goal, dtype=float)
     b, n = angles.shape[0], angles.shape[1]
@@ -530,11 +450,11 @@ def read(
     obstacle_distance = np.empty((b, n))
     saturated = np.empty(b, dtype=np.int64)
     sensors = (distance, proximity, obstacle_point, obstacle_distance, clearance, saturated)
-    arm = _sense_constants(constants)
+    arm = kernels.sense_constants(constants)
     if pose is None:  # geometry and sensing in one kernel call
         pose = _empty_geometry(b, n, obstacles.count)
-        inputs = _geometry_inputs(angles, constants, obstacles)
-        compiled.read(*inputs, goal, *arm, *_geometry_outputs(pose), *sensors)
+        inputs = (angles, *kernels.geometry_constants(constants, obstacles))
+        compiled.read(*inputs, goal, *arm, *kernels.geometry_outputs(pose), *sensors)
     else:
         compiled.sense(
             angles,
@@ -553,6 +473,25 @@ def read(
             *sensors,
         )
     return _readings(angles, velocities, contacts, pose, *sensors)
+
+
+def _read_numpy(
+    angles: np.ndarray,
+    velocities: np.ndarray,
+    contacts: np.ndarray,
+    goal: np.ndarray,
+    constants: ArmConstants,
+    obstacles: BatchObstacles,
+    pose: Geometry | None = None,
+) -> Readings:
+    """The numpy reference of :func:`read`."""
+    if pose is None:
+        pose = _geometry_numpy(angles, constants, obstacles)
+    sensors = _sensors_numpy(angles, goal, constants, obstacles, pose)
+    return _readings(angles, velocities, contacts, pose, *sensors)
+
+
+read = kernels.choose("read", read, _read_numpy)
 
 
 def _readings(
@@ -616,10 +555,8 @@ def observation_matrix(
 ) -> np.ndarray:
     """``(B, N, OBS_DIM)`` float32 observations, rows laid out as :data:`OBSERVATION_FIELDS`."""
     compiled = kernels.compiled
-    if compiled is None:
-        return _observation_matrix_numpy(readings, goal, healthy, constants)
     obs = np.empty((readings.angles.shape[0], constants.num_modules, OBS_DIM), dtype=np.float32)
-    arrays = _observation_inputs(readings, goal, healthy)
+    arrays = kernels.observation_inputs(readings, goal, healthy)
     try:  # readings made by read() are laid out as the kernel takes them
         compiled.observations(*arrays, constants.observation_constants, obs)
     except TypeError:  # other layouts or dtypes (views, lists, custom backends): converted first
@@ -627,22 +564,6 @@ def observation_matrix(
         arrays = tuple(np.ascontiguousarray(a, dtype=t) for a, t in zip(arrays, dtypes, strict=True))
         compiled.observations(*arrays, constants.observation_constants, obs)
     return obs
-
-
-def _observation_inputs(r: Readings, goal: np.ndarray, healthy: np.ndarray) -> tuple:
-    """The ``observations`` kernel's first ten arguments, in its order."""
-    return (
-        r.rotations,
-        r.origins,
-        r.end_effector,
-        goal,
-        r.angles,
-        r.velocities,
-        r.proximity,
-        r.obstacle_point,
-        r.obstacle_distance,
-        healthy,
-    )
 
 
 def _observation_matrix_numpy(
@@ -670,6 +591,9 @@ def _observation_matrix_numpy(
     return obs
 
 
+observation_matrix = kernels.choose("observations", observation_matrix, _observation_matrix_numpy)
+
+
 def reward_terms(
     previous_distance: np.ndarray,
     readings: Readings,
@@ -688,7 +612,7 @@ def reward_terms(
 
 
 #: The reward terms in the column order of :func:`reward_matrix` (the compiled ``reward`` kernel's).
-REWARD_TERMS = ("progress", "success", "collision", "action")
+REWARD_TERMS = kernels.REWARD_TERMS
 #: The avoidance terms, in the column order of :func:`avoidance_terms`: numpy only, computed (and added
 #: to the reward) only when one of their weights is nonzero, so the default reward is the kernel's, bitwise.
 AVOIDANCE_TERMS = ("contact_event", "contact_time", "clearance")
@@ -740,19 +664,15 @@ def reward_matrix(
     success_tolerance: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`reward_terms` with the terms as the columns of one ``(B, 4)`` array (order :data:`REWARD_TERMS`)."""
-    compiled = kernels.compiled
-    if compiled is None:
-        terms, reward, success = _reward_terms_numpy(previous_distance, readings, command, weights, success_tolerance)
-        return np.stack([terms[name] for name in REWARD_TERMS], axis=1), reward, success
     b = readings.distance.shape[0]
     matrix, reward = np.empty((b, 4)), np.empty(b)
     success = np.empty(b, dtype=bool)
-    compiled.reward(
+    kernels.compiled.reward(
         np.ascontiguousarray(previous_distance, dtype=float),
         readings.distance,
         np.ascontiguousarray(readings.contacts, dtype=np.int64),
         np.ascontiguousarray(command, dtype=float),
-        *_reward_constants(weights, success_tolerance),
+        *kernels.reward_constants(weights, success_tolerance),
         matrix,
         reward,
         success,
@@ -760,9 +680,19 @@ def reward_matrix(
     return matrix, reward, success
 
 
-def _reward_constants(weights: Mapping[str, float], success_tolerance: float) -> tuple[float, ...]:
-    """The ``reward`` kernel's scalar arguments: the weights in :data:`REWARD_TERMS` order, the tolerance (m)."""
-    return (*(float(weights[name]) for name in REWARD_TERMS), float(success_tolerance))
+def _reward_matrix_numpy(
+    previous_distance: np.ndarray,
+    readings: Readings,
+    command: np.ndarray,
+    weights: Mapping[str, float],
+    success_tolerance: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The numpy reference of :func:`reward_matrix`."""
+    terms, reward, success = _reward_terms_numpy(previous_distance, readings, command, weights, success_tolerance)
+    return np.stack([terms[name] for name in REWARD_TERMS], axis=1), reward, success
+
+
+reward_matrix = kernels.choose("reward", reward_matrix, _reward_matrix_numpy)
 
 
 def _reward_terms_numpy(
@@ -788,7 +718,7 @@ def _reward_terms_numpy(
 
 def saturated_joints(angles: np.ndarray, constants: ArmConstants) -> np.ndarray:
     """``(B,)`` number of joints within 1e-6 rad of their range limit."""
-    at_limit = np.abs(angles) >= constants.joint_limit - _SATURATION_TOLERANCE
+    at_limit = np.abs(angles) >= constants.joint_limit - kernels.SATURATION_TOLERANCE
     return at_limit.reshape(at_limit.shape[0], -1).sum(axis=1)
 
 

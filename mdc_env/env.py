@@ -26,11 +26,11 @@ from mdc_env.obstacles import Obstacle, link_obstacle_geometry, obstacle_arrays
 from mdc_env.scenarios import (
     Episode,
     Scenario,
-    _validate_obstacles,
     make_scenario,
     validate_failures,
     validate_goal,
     validate_joint_angles,
+    validate_obstacles,
 )
 from mdc_env.sensors import SensorsConfig, parse_sensors
 from mdc_env.sim import make_backend
@@ -559,7 +559,7 @@ class ModularArmEnv(ParallelEnv):
         if options.get("goal") is not None:
             changes["goal"] = validate_goal(options["goal"])
         if options.get("obstacles") is not None:
-            changes["obstacles"] = _validate_obstacles(options["obstacles"])
+            changes["obstacles"] = validate_obstacles(options["obstacles"])
         if options.get("failures") is not None:
             changes["failures"] = validate_failures(options["failures"], self._arm.num_modules)
         return replace(episode, **changes)
@@ -632,12 +632,14 @@ class ModularArmEnv(ParallelEnv):
             raise EnvStateError("the episode has ended; call reset() before step()")
 
     def _parse_actions(self, actions: Mapping[str, Any]) -> np.ndarray:
-        compiled = kernels.compiled
-        if compiled is not None:
-            # Fast path (a dict of finite float arrays of shape (2,), one per agent): one C call.
-            command = np.empty((self._arm.num_modules, 2))
-            if compiled.gather_actions(actions, self.possible_agents, command):
-                return command
+        """The ``(N, 2)`` command of an action dict, clipped; the kernel takes the common case (a dict
+        of finite float arrays of shape (2,), one per agent) in one call, and leaves the rest to Python."""
+        command = np.empty((self._arm.num_modules, 2))
+        if kernels.compiled.gather_actions(actions, self.possible_agents, command):
+            return command
+        return self._parse_actions_general(actions)
+
+    def _parse_actions_general(self, actions: Mapping[str, Any]) -> np.ndarray:
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict mapping agent names to arrays of shape (2,), got {actions!r}")
         if actions.keys() == self._agent_set:
@@ -661,6 +663,8 @@ class ModularArmEnv(ParallelEnv):
                 raise ValueError(f"action of {agent} must be finite, got {value.tolist()}")
             command[index] = value
         return clip_actions(command)
+
+    _parse_actions = kernels.choose("gather_actions", _parse_actions, _parse_actions_general)
 
     # -- measurement ------------------------------------------------------------------
     def _read(self) -> core.Readings:

@@ -47,6 +47,8 @@ __all__ = [
     "validate_failures",
     "validate_goal",
     "validate_joint_angles",
+    "validate_obstacles",
+    "uniform_bend_pose",
     "PAPER_FAILURE_TIME",
     "OBSTACLE_CONTROL_DT",
     "blocking_bar_margins",
@@ -189,7 +191,7 @@ def validate_failures(failures: object, num_modules: int) -> tuple[Failure, ...]
     return tuple(result)
 
 
-def _validate_obstacles(obstacles: object) -> tuple[Obstacle, ...]:
+def validate_obstacles(obstacles: object) -> tuple[Obstacle, ...]:
     if isinstance(obstacles, (Bar, Sphere)) or isinstance(obstacles, str) or not isinstance(obstacles, Iterable):
         raise TypeError(f"obstacles must be a list of Bar or Sphere, got {obstacles!r}")
     obstacles = tuple(obstacles)
@@ -205,7 +207,7 @@ def _straight_along_minus_x(arm: ArmSpec) -> np.ndarray:
     return angles
 
 
-def _uniform_bend_pose(arm: ArmSpec, target: np.ndarray) -> np.ndarray:
+def uniform_bend_pose(arm: ArmSpec, target: np.ndarray) -> np.ndarray:
     """A planar (x–z) pose with ``θy_0 = α`` and every other ``θy_i = β`` whose end effector is at ``target``.
 
     Solved by Newton's method from a straight pose towards the target, once per arm and target
@@ -224,7 +226,7 @@ def _bend(n: int, params: np.ndarray) -> np.ndarray:
 
 @functools.lru_cache(maxsize=64)
 def _uniform_bend_angles(arm: ArmSpec, target_xyz: tuple[float, float, float]) -> tuple[float, float]:
-    """``(α, β)`` (rad, each within its module's joint range) of :func:`_uniform_bend_pose`.
+    """``(α, β)`` (rad, each within its module's joint range) of :func:`uniform_bend_pose`.
 
     Newton's method from a straight pose towards the target finds the least bent pose of most arms;
     where it fails or lands outside the joint range, a scan of the bend ``β`` does: the base joint
@@ -394,14 +396,14 @@ def _paper_two_bars_sampler(rng: np.random.Generator, arm: ArmSpec) -> Drawn:
 
 
 def _paper_two_bars_clear_sampler(rng: np.random.Generator, arm: ArmSpec) -> Drawn:
-    return _uniform_bend_pose(arm, PAPER_TWO_BARS_START), PAPER_TWO_BARS_GOAL, PAPER_TWO_BARS
+    return uniform_bend_pose(arm, PAPER_TWO_BARS_START), PAPER_TWO_BARS_GOAL, PAPER_TWO_BARS
 
 
 def _paper_two_bars_start(arm: ArmSpec) -> np.ndarray:
     """The searched pose on the arm it was searched for; any other arm starts uniformly bent."""
     if _has_searched_geometry(arm):
         return PAPER_TWO_BARS_SEARCHED_POSE.copy()
-    return _uniform_bend_pose(arm, PAPER_TWO_BARS_START)
+    return uniform_bend_pose(arm, PAPER_TWO_BARS_START)
 
 
 def _has_searched_geometry(arm: ArmSpec) -> bool:
@@ -700,7 +702,7 @@ def make_scenario(
     if goal is not None:
         changes["goal"] = validate_goal(goal)
     if obstacles is not None:
-        changes["obstacles"] = _validate_obstacles(obstacles)
+        changes["obstacles"] = validate_obstacles(obstacles)
     if failures is not None:
         changes["failures"] = validate_failures(failures, arm.num_modules)
     if max_cycles is not None:

@@ -52,13 +52,13 @@ class Workspace:
         self._readings = [self._new_readings(b, n) for _ in range(2)]
         self._next = 0
         # read(angles, <these>): geometry constants, goal, sensing constants, outputs.
-        inputs = (*core._geometry_constants(c, obstacles), self.goal, *core._sense_constants(c))
+        inputs = (*kernels.geometry_constants(c, obstacles), self.goal, *kernels.sense_constants(c))
         self._read_arguments = [
             (*inputs, r.rotations, r.origins, r.end_effector, *scratch)
             + (r.distance, r.proximity, r.obstacle_point, r.obstacle_distance, r.clearance, r.saturated_joints)
             for r in self._readings
         ]
-        self._reward_constants = core._reward_constants(self.reward_weights, self.success_tolerance)
+        self._reward_constants = kernels.reward_constants(self.reward_weights, self.success_tolerance)
         #: Whether the avoidance reward terms are on (any of their weights nonzero); read once per episode.
         self.avoidance = core.avoidance_enabled(self.reward_weights)
         self._reward_outputs = (np.empty((b, 4)), np.empty(b), np.empty(b, dtype=bool))
@@ -92,71 +92,87 @@ class Workspace:
         The result stays valid until the second read after it (a step compares two readings):
         two sets of buffers alternate. ``angles``, ``velocities`` and ``contacts`` are kept, not copied.
         """
-        compiled = kernels.compiled
-        if compiled is None or pose is not None:
-            return core.read(angles, velocities, contacts, self.goal, self.constants, self.obstacles, pose)
+        if pose is not None:  # the backend's geometry: only the sensing is left to do
+            return self._read_core(angles, velocities, contacts, pose)
         k = self._next
         try:
-            compiled.read(angles, *self._read_arguments[k])
+            kernels.compiled.read(angles, *self._read_arguments[k])
         except TypeError:  # angles not laid out as the kernel takes them (a custom backend's views)
-            return core.read(angles, velocities, contacts, self.goal, self.constants, self.obstacles)
+            return self._read_core(angles, velocities, contacts)
         self._next = 1 - k
         readings = self._readings[k]
         readings.angles, readings.velocities, readings.contacts = angles, velocities, contacts
         return readings
 
+    def _read_core(
+        self, angles: np.ndarray, velocities: np.ndarray, contacts: np.ndarray, pose: Geometry | None = None
+    ) -> Readings:
+        """:func:`core.read` itself (new arrays)."""
+        return core.read(angles, velocities, contacts, self.goal, self.constants, self.obstacles, pose)
+
+    read = kernels.choose("read", read, _read_core)
+
     def limit_velocity(self, command: np.ndarray, readings: Readings, healthy: np.ndarray) -> np.ndarray:
         """:func:`actuators.limit_velocity` of normalised ``command`` ``(B, N, 2)`` from ``readings``
         (rad/s; a new array)."""
-        c = self.constants
-        compiled = kernels.compiled
-        if compiled is not None:
-            out = np.empty(command.shape)
-            try:  # the kernel scales the command by max_velocity itself
-                compiled.limit_velocity(
-                    command, readings.angles, readings.velocities, *self._limits, healthy, out, c.max_velocity
-                )
-                return out
-            except TypeError:  # readings not laid out as the kernel takes them: the general path
-                pass
-        target = command * c.max_velocity
+        out = np.empty(command.shape)
+        try:  # the kernel scales the command by max_velocity itself
+            kernels.compiled.limit_velocity(
+                command, readings.angles, readings.velocities, *self._limits, healthy, out, self.constants.max_velocity
+            )
+        except TypeError:  # readings not laid out as the kernel takes them: the general path
+            return self._limit_velocity_general(command, readings, healthy)
+        return out
+
+    def _limit_velocity_general(self, command: np.ndarray, readings: Readings, healthy: np.ndarray) -> np.ndarray:
+        target = command * self.constants.max_velocity
         q, qd = readings.angles.reshape(target.shape), readings.velocities.reshape(target.shape)
         return limit_velocity(target, q, qd, *self._limits, healthy)
+
+    limit_velocity = kernels.choose("limit_velocity", limit_velocity, _limit_velocity_general)
 
     def observation_dict(self, readings: Readings, healthy: np.ndarray, agents: list[str]) -> dict[str, np.ndarray]:
         """One arm's observations as ``{agent: (OBS_DIM,) float32 array}``, agent ``i`` module ``i``:
         new arrays, each its own, which one kernel call builds."""
-        compiled = kernels.compiled
-        if compiled is not None:
-            try:
-                inputs = core._observation_inputs(readings, self.goal, healthy)
-                return compiled.observations(*inputs, self.constants.observation_constants, agents)
-            except TypeError:  # readings not laid out as the kernel takes them: the general path
-                pass
+        try:
+            inputs = kernels.observation_inputs(readings, self.goal, healthy)
+            return kernels.compiled.observations(*inputs, self.constants.observation_constants, agents)
+        except TypeError:  # readings not laid out as the kernel takes them: the general path
+            return self._observation_dict_general(readings, healthy, agents)
+
+    def _observation_dict_general(
+        self, readings: Readings, healthy: np.ndarray, agents: list[str]
+    ) -> dict[str, np.ndarray]:
         matrix = core.observation_matrix(readings, self.goal, healthy, self.constants)[0]
         return {agent: row.copy() for agent, row in zip(agents, matrix, strict=True)}
+
+    observation_dict = kernels.choose("observations", observation_dict, _observation_dict_general)
 
     def reward(
         self, previous: Readings, readings: Readings, command: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:func:`core.reward_matrix` from ``previous`` to ``readings`` under ``command``: terms
         ``(B, 4)``, reward ``(B,)``, success ``(B,)``, valid until the next call (buffers reused)."""
-        compiled = kernels.compiled
-        if compiled is not None:
-            try:
-                compiled.reward(
-                    previous.distance,
-                    readings.distance,
-                    readings.contacts,
-                    command,
-                    *self._reward_constants,
-                    *self._reward_outputs,
-                )
-                return self._reward_outputs
-            except TypeError:  # contacts or command not laid out as the kernel takes them
-                pass
+        try:
+            kernels.compiled.reward(
+                previous.distance,
+                readings.distance,
+                readings.contacts,
+                command,
+                *self._reward_constants,
+                *self._reward_outputs,
+            )
+        except TypeError:  # contacts or command not laid out as the kernel takes them
+            return self._reward_general(previous, readings, command)
+        return self._reward_outputs
+
+    def _reward_general(
+        self, previous: Readings, readings: Readings, command: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         command = command.reshape(readings.angles.shape)  # (B, N, 2), as reward_matrix takes it
         return core.reward_matrix(previous.distance, readings, command, self.reward_weights, self.success_tolerance)
+
+    reward = kernels.choose("reward", reward, _reward_general)
 
     def avoidance_terms(self, previous: Readings, readings: Readings) -> np.ndarray:
         """:func:`core.avoidance_terms` from ``previous`` to ``readings``: ``(B, 3)``, a new array.

@@ -28,7 +28,7 @@ def _arm(scenario: str = "paper_reach"):
     return mdc_env.make_scenario(scenario).arm
 
 
-@pytest.mark.parametrize("batch", [5, core._SEQUENTIAL_PRODUCT_MIN_BATCH + 3], ids=["doubling", "sequential"])
+@pytest.mark.parametrize("batch", [5, 35], ids=["few arms", "many arms"])
 def test_batched_frames_equal_forward_kinematics(batch):
     arm = _arm("paper_long_third_link")
     rng = np.random.default_rng(0)

@@ -14,7 +14,7 @@ from mdc_env.scenarios import (
     PAPER_TWO_BARS,
     PAPER_TWO_BARS_SEARCHED_POSE,
     PAPER_TWO_BARS_START,
-    _uniform_bend_pose,
+    uniform_bend_pose,
 )
 
 UPPER, LOWER = 0, 1  # PAPER_TWO_BARS: (x=-200, z=300) mm, then (x=0, z=150) mm
@@ -54,7 +54,7 @@ def test_paper_two_bars_runs_at_the_obstacle_control_period_and_clear_keeps_the_
     scenario, angles = _start()
     clear, old = _start("paper_two_bars_clear")
     assert scenario.control_dt == OBSTACLE_CONTROL_DT == 0.05 and clear.control_dt == 0.1
-    np.testing.assert_array_equal(old, _uniform_bend_pose(clear.arm, PAPER_TWO_BARS_START))
+    np.testing.assert_array_equal(old, uniform_bend_pose(clear.arm, PAPER_TWO_BARS_START))
     assert old[0, 1] == pytest.approx(0.6357575, abs=1e-7) and np.all(old[:, 0] == 0)
     assert not np.array_equal(old, angles)
     assert clear.sample(np.random.default_rng(0)).obstacles == PAPER_TWO_BARS
@@ -65,7 +65,7 @@ def test_paper_two_bars_runs_at_the_obstacle_control_period_and_clear_keeps_the_
 )
 def test_other_arms_start_uniformly_bent_at_the_paper_start(overrides):
     scenario, angles = _start(**overrides)
-    np.testing.assert_array_equal(angles, _uniform_bend_pose(scenario.arm, PAPER_TWO_BARS_START))
+    np.testing.assert_array_equal(angles, uniform_bend_pose(scenario.arm, PAPER_TWO_BARS_START))
     np.testing.assert_allclose(_end_effector(scenario.arm, angles), PAPER_TWO_BARS_START, rtol=0, atol=1e-9)
 
 

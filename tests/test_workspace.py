@@ -158,11 +158,11 @@ def test_observation_dict_rejects_a_batch_or_a_wrong_agent_count():
         pytest.skip("compiled kernels not built")
     rng, constants, obstacles, goal, workspace = _setup(2)
     readings = workspace.read(*_state(rng, 2))
-    inputs = (*core._observation_inputs(readings, goal, np.ones((2, 6), dtype=bool)), constants.observation_constants)
+    inputs = (*kernels.observation_inputs(readings, goal, np.ones((2, 6), dtype=bool)), constants.observation_constants)
     with pytest.raises(ValueError, match="one arm"):
         kernels.compiled.observations(*inputs, [f"module_{i}" for i in range(6)])
     rng, constants, obstacles, goal, workspace = _setup(1)
     readings = workspace.read(*_state(rng, 1))
-    inputs = (*core._observation_inputs(readings, goal, np.ones((1, 6), dtype=bool)), constants.observation_constants)
+    inputs = (*kernels.observation_inputs(readings, goal, np.ones((1, 6), dtype=bool)), constants.observation_constants)
     with pytest.raises(ValueError, match="one agent per module"):
         kernels.compiled.observations(*inputs, ["module_0"])

@@ -51,7 +51,7 @@ import numpy as np
 
 from mdc_env import kernels
 from mdc_env.arm import ArmSpec
-from mdc_env.core import ArmConstants, BatchObstacles, Geometry, _geometry_outputs, frames, geometry
+from mdc_env.core import ArmConstants, BatchObstacles, Geometry, frames, geometry
 from mdc_env.obstacles import Obstacle
 
 __all__ = [
@@ -227,22 +227,6 @@ class KinematicBatch:
         touched on the way and whether a contact changed each arm's motion; records their
         paths if :attr:`record_paths`.
         """
-        sweep = getattr(kernels.compiled, "contact_sweep", None)
-        if sweep is None:
-            results = [
-                sweep_arm(
-                    self.angles[k], v[k], locked[k], self, self.obstacles.take([k]), self.pose.take([k]), end.take([k])
-                )
-                for k in rows
-            ]
-            if self.record_paths:
-                self._paths = {int(k): r.waypoints for k, r in zip(rows, results, strict=True)}
-            return (
-                np.stack([r.angles for r in results]),
-                np.stack([r.velocities for r in results]),
-                np.stack([r.touched for r in results]),
-                np.array([r.constrained for r in results]),
-            )
         r, n, o = rows.size, self.constants.num_modules, self.obstacles
         angles, achieved = np.empty((2, r, n, 2))
         touched = np.empty((r, n, o.count), dtype=bool)
@@ -251,13 +235,13 @@ class KinematicBatch:
         if self.record_paths:
             waypoints = np.empty((r, _MAX_SUBSTEPS + 1, n, 2))
             counts = np.empty(r, dtype=np.int64)
-        sweep(
+        kernels.compiled.contact_sweep(
             rows.astype(np.int64),
             self.angles,
             np.ascontiguousarray(v),
             np.ascontiguousarray(locked),
-            *_geometry_outputs(self.pose),
-            *_geometry_outputs(end),
+            *kernels.geometry_outputs(self.pose),
+            *kernels.geometry_outputs(end),
             *self._sweep_constants(),
             o.starts,
             o.directions,
@@ -273,6 +257,27 @@ class KinematicBatch:
         if waypoints is not None:
             self._paths = {int(k): waypoints[j, : counts[j]] for j, k in enumerate(rows)}
         return angles, achieved, touched, constrained
+
+    def _sweep_numpy(
+        self, rows: np.ndarray, v: np.ndarray, locked: np.ndarray, end: Geometry
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The numpy reference of :meth:`_sweep`: :func:`sweep_arm` arm by arm."""
+        results = [
+            sweep_arm(
+                self.angles[k], v[k], locked[k], self, self.obstacles.take([k]), self.pose.take([k]), end.take([k])
+            )
+            for k in rows
+        ]
+        if self.record_paths:
+            self._paths = {int(k): r.waypoints for k, r in zip(rows, results, strict=True)}
+        return (
+            np.stack([r.angles for r in results]),
+            np.stack([r.velocities for r in results]),
+            np.stack([r.touched for r in results]),
+            np.array([r.constrained for r in results]),
+        )
+
+    _sweep = kernels.choose("contact_sweep", _sweep, _sweep_numpy)
 
     def _sweep_constants(self) -> tuple:
         """The ``contact_sweep`` kernel's arm arguments and settings, in its order."""

@@ -48,7 +48,7 @@ from mdc_env import kernels
 from mdc_env.arm import ArmSpec
 from mdc_env.obstacles import Bar, Obstacle, Sphere
 
-__all__ = ["PyBulletSim"]
+__all__ = ["GLOBAL_CFM", "PyBulletSim", "quiet_stdout"]
 
 _LIBC = ctypes.CDLL(None)
 #: The line pybullet's C module prints to fd 2 when it is imported.
@@ -95,7 +95,7 @@ _GIMBAL_MASS_FRACTION = 0.01
 #: fails at contacts between motor-driven links and static obstacles and PyBullet falls back to 50
 #: iterations of sequential impulses (back-driving joints several times past their speed limit). 1e-14
 #: was too little in one soak episode; at 1e-12 tracking stays within 5e-15 rad. Off in free motion.
-_GLOBAL_CFM = 1e-12
+GLOBAL_CFM = 1e-12
 #: A joint held at a limit (or braked) gets this many times the arm's largest motor torque.
 _HOLD_TORQUE_FACTOR = 1e3
 #: Fewest modules for which free-space computed torques beat the velocity motors' LCP: for shorter
@@ -110,7 +110,7 @@ _OBSTACLE_COLOR = (0.35, 0.4, 0.9, 1.0)
 
 
 @contextlib.contextmanager
-def _quiet_stdout() -> Iterator[None]:
+def quiet_stdout() -> Iterator[None]:
     """Silence what PyBullet's C code prints to fd 1 ("argv[0]=", "switched solver", …) on every build."""
     try:
         fd = sys.stdout.fileno()
@@ -202,7 +202,7 @@ class PyBulletSim:
         self._indices: list[int] = []
         self._torque_mode = False  # joints driven by computed torques (free space) instead of velocity motors
         self._reach_per_step = 0.0  # bound (m) on how far any point of the arm moves in one control step
-        self._regularized = False  # whether the solver runs with _GLOBAL_CFM (near obstacles)
+        self._regularized = False  # whether the solver runs with GLOBAL_CFM (near obstacles)
         # Joint angles and velocities (lists, our (θx, θy) joint order) as of now, when already read.
         self._state: tuple[list[float], list[float]] | None = None
         self.limit_resolves = 0  # substeps solved again because a contact drove a joint past a limit
@@ -234,7 +234,7 @@ class PyBulletSim:
                 # PyBullet's GUI calls exit() when it finds no X server; fail with a clear error instead.
                 raise RuntimeError("render_mode='human' needs a display (DISPLAY is unset); use 'rgb_array' headless")
             mode = pybullet.GUI if self.gui else pybullet.DIRECT
-            with _quiet_stdout():
+            with quiet_stdout():
                 self._client = BulletClient(connection_mode=mode)
             self._cid = self._client._client
             if self.gui:
@@ -280,7 +280,7 @@ class PyBulletSim:
         p.setTimeStep(self.physics_dt)
         # The default sequential-impulse solver cannot make a chain of velocity motors hold
         # (a 6-module arm sags by >1 rad under gravity); the Dantzig LCP solver solves them exactly.
-        with _quiet_stdout():
+        with quiet_stdout():
             p.setPhysicsEngineParameter(
                 numSolverIterations=self.solver_iterations,
                 deterministicOverlappingPairs=1,
@@ -541,7 +541,7 @@ class PyBulletSim:
             q, v = list(reorder(state[0])), list(reorder(state[1]))
         obstacles = bool(self._obstacle_ids)
         self._touching = set()
-        within = _all_within if kernels.compiled is None else kernels.compiled.all_within
+        within = kernels.pick("all_within", _all_within)  # chosen once per step: it runs every substep
         for done in range(self.substeps):
             accelerations = [(t - x) * rate for t, x in zip(target, v, strict=True)]
             torques = pybullet.calculateInverseDynamics(arm, q, v, accelerations, physicsClientId=cid)
@@ -563,9 +563,9 @@ class PyBulletSim:
         return self.substeps, self._state, False
 
     def _regularize(self, on: bool) -> None:
-        """Run the solver with or without :data:`_GLOBAL_CFM` (a call only when it changes)."""
+        """Run the solver with or without :data:`GLOBAL_CFM` (a call only when it changes)."""
         if on != self._regularized:
-            pybullet.setPhysicsEngineParameter(globalCFM=_GLOBAL_CFM if on else 0.0, physicsClientId=self._cid)
+            pybullet.setPhysicsEngineParameter(globalCFM=GLOBAL_CFM if on else 0.0, physicsClientId=self._cid)
             self._regularized = on
 
     def _motors(self, targets: list[float], forces: list[float]) -> None:
