@@ -19,6 +19,7 @@ BENCHMARKS = (
     "training_throughput",
     "training_speed",
     "kinematic_vs_pybullet",
+    "batched_models",
     "physics_settings",
     "reset_cost",
     "contact_agreement",

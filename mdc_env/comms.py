@@ -59,7 +59,7 @@ from mdc_env.bounds import REFERENCE_LIMITS, ObservationLimits
 from mdc_env.core import OBS, OBS_DIM, ArmConstants, Readings, observation_matrix
 from mdc_env.kinematics import module_rotation
 from mdc_env.messages import NEIGHBOUR, NEIGHBOUR_DIM
-from mdc_env.sensors import Measurement, SensorsConfig, draw_noise, from_fields, measure
+from mdc_env.sensors import Measurement, NoiseStreams, SensorsConfig, from_fields, measure
 
 __all__ = [
     "AGE_FIELDS",
@@ -193,26 +193,26 @@ class _Chain:
 
     Points are in the holder's frame, stamps in control steps since the arm's reset. A link carries one
     message per step and delivers it ``L = latency_steps`` steps later, so each is a ring of ``L + 1``
-    slots (bounded by the latency, as the links of a real chain); ``sent`` marks the slots holding a
-    message (none in the first ``L`` steps of the warm-up).
+    slots (bounded by the latency, as the links of a real chain), indexed by :attr:`tick` (the same for
+    every arm); ``sent`` marks the slots holding a message (none in the first ``L`` steps of the warm-up).
+    Ring arrays are ``(B, L + 1, N, …)``, indexed by the sending module.
     """
 
-    step: np.ndarray  # (B,) this step
+    tick: int  # relay steps done: this step's message goes to slot tick % (L + 1)
+    step: np.ndarray  # (B,) this step of each arm's episode
     goal: np.ndarray  # (B, N, 6) ^iP_a, ^iP_d held from the module towards the end effector
     goal_stamp: np.ndarray  # (B, N)
     down_blocks: np.ndarray  # (B, N, k, 9) readings of modules +1 … +k
     down_stamps: np.ndarray  # (B, N, k)
     up_blocks: np.ndarray  # (B, N, k, 9) readings of modules −1 … −k
     up_stamps: np.ndarray  # (B, N, k)
-    # Towards the base: the message sender j sent, slot by slot: (B, L + 1, N, …).
-    down_goal: np.ndarray
+    down_goal: np.ndarray  # towards the base: what each module sent, slot by slot
     down_goal_stamp: np.ndarray
     down_sent_blocks: np.ndarray
     down_sent_stamps: np.ndarray
     down_angles: np.ndarray
     down_lost: np.ndarray
-    # Towards the end effector.
-    up_sent_blocks: np.ndarray
+    up_sent_blocks: np.ndarray  # towards the end effector
     up_sent_stamps: np.ndarray
     up_lost: np.ndarray
     sent: np.ndarray  # (B, L + 1) the slot holds a message (the same for every link of an arm)
@@ -222,6 +222,7 @@ class _Chain:
         s = latency + 1
         zeros, ints = np.zeros, np.int64
         return cls(
+            tick=0,
             step=zeros(b, dtype=ints),
             goal=zeros((b, n, 6)),
             goal_stamp=zeros((b, n), dtype=ints),
@@ -242,9 +243,32 @@ class _Chain:
         )
 
     def put(self, rows: np.ndarray, other: _Chain) -> None:
-        """Arms ``rows`` take ``other``'s state (one arm of ``other`` per row)."""
+        """Arms ``rows`` take ``other``'s state (one arm of ``other`` per row), its rings turned to this
+        chain's tick (a ring's slots are its messages' order, not their content)."""
+        shift = self.tick - other.tick
         for name, value in vars(other).items():
+            if name == "tick":
+                continue
+            if name in _RINGS:
+                value = np.roll(value, shift, axis=1)
             getattr(self, name)[rows] = value
+
+
+#: The ring arrays of a :class:`_Chain` (slot axis 1).
+_RINGS = frozenset(
+    (
+        "down_goal",
+        "down_goal_stamp",
+        "down_sent_blocks",
+        "down_sent_stamps",
+        "down_angles",
+        "down_lost",
+        "up_sent_blocks",
+        "up_sent_stamps",
+        "up_lost",
+        "sent",
+    )
+)
 
 
 class ChainObserver:
@@ -275,7 +299,8 @@ class ChainObserver:
         self.ages_observed = comms is not None and comms.observe_age
         n = constants.num_modules
         self._chain = _Chain.empty(num_arms, n, self.hops, self._latency)
-        self._rngs: list[np.random.Generator | None] = [None] * num_arms
+        self._noise = NoiseStreams(num_arms, n, sensors, self._dropout > 0.0)
+        self._all = np.arange(num_arms)
         self._offsets = np.zeros((n, 3))  # (0, 0, l_i): module i's tip in its own frame
         self._offsets[:, 2] = constants.lengths
 
@@ -302,18 +327,19 @@ class ChainObserver:
         for _ in range(warm_up):
             self._exchange(chain, exact, None)
             chain.step += 1
-        out = self._advance(chain, readings, goal, healthy, control_dt, rngs)
-        if rows is None:
-            self._chain, self._rngs = chain, list(rngs)
+            chain.tick += 1
+        rows = self._all if rows is None else np.asarray(rows)
+        self._noise.restart(rows, rngs)
+        out = self._advance(chain, readings, goal, healthy, control_dt, rows)
+        if rows.size == self._all.size:
+            self._chain = chain
         else:
             self._chain.put(rows, chain)
-            for row, rng in zip(rows, rngs, strict=True):
-                self._rngs[row] = rng
         return out
 
     def observe(self, readings: Readings, goal: np.ndarray, healthy: np.ndarray, control_dt: float) -> np.ndarray:
         """This step's observations ``(B, N, D)`` float32 of every arm: measure, exchange messages, assemble."""
-        return self._advance(self._chain, readings, goal, healthy, control_dt, self._rngs)
+        return self._advance(self._chain, readings, goal, healthy, control_dt, self._all)
 
     def _advance(
         self,
@@ -322,86 +348,102 @@ class ChainObserver:
         goal: np.ndarray,
         healthy: np.ndarray,
         control_dt: float,
-        rngs: list,
+        rows: np.ndarray,
     ) -> np.ndarray:
-        noise = draw_noise(rngs, self.constants.num_modules, self.sensors, self._dropout > 0.0)
+        """One step of the arms ``rows`` of this observer, whose links are ``chain``."""
+        noise = self._noise.draw(rows)
         measurement = measure(readings, goal, self.constants, self.sensors, noise)
         self._exchange(chain, measurement, noise.dropout)
         out = self._assemble(chain, readings, goal, healthy, measurement, control_dt)
         chain.step += 1
+        chain.tick += 1
         return out
 
     # -- messages ---------------------------------------------------------------------------------
     def _exchange(self, chain: _Chain, m: Measurement, dropout: np.ndarray | None) -> None:
-        """One control step of both directions on every arm of ``chain``: every module sends, every due
-        message is delivered (with no latency a message sent now is delivered now)."""
-        n, k = self.constants.num_modules, self.hops
-        arms = np.arange(chain.step.shape[0])
-        slots = self._latency + 1
-        write = chain.step % slots  # this step's message
-        due = (chain.step + 1) % slots  # the message sent L steps ago (this one when L = 0)
-        chain.sent[arms, write] = True
-        delivered = chain.sent[arms, due]  # (B,) the link has carried a message that long
-        lost = dropout < self._dropout if dropout is not None else np.zeros((arms.size, 2, n), dtype=bool)
-        own = self._own_blocks(m)
-        # Towards the base, from the end effector down.
-        for j in range(n - 1, 0, -1):
-            if j == n - 1:
-                tip = self._offsets[j]
-                goal = np.concatenate([np.broadcast_to(tip, (arms.size, 3)), tip + m.goal_from_end_effector], axis=1)
-                goal_stamp = chain.step
-            else:
-                goal, goal_stamp = chain.goal[:, j], chain.goal_stamp[:, j]
-            blocks, stamps = self._forwarded(own[:, j], chain.step, chain.down_blocks[:, j], chain.down_stamps[:, j])
-            chain.down_goal[arms, write, j] = self._quantised(goal)
-            chain.down_goal_stamp[arms, write, j] = goal_stamp
-            chain.down_sent_blocks[arms, write, j] = self._quantised_blocks(blocks)
-            chain.down_sent_stamps[arms, write, j] = stamps
-            chain.down_angles[arms, write, j] = m.angles[:, j]
-            chain.down_lost[arms, write, j] = lost[:, 0, j]
-            arrives = delivered & ~chain.down_lost[arms, due, j]
-            if arrives.any():
-                self._deliver_down(chain, j, arms[arrives], due[arrives])
-        # Towards the end effector, from the base up (only neighbour readings travel this way).
-        if not k:
-            return
-        for j in range(n - 1):
-            blocks, stamps = self._forwarded(own[:, j], chain.step, chain.up_blocks[:, j], chain.up_stamps[:, j])
-            chain.up_sent_blocks[arms, write, j] = self._quantised_blocks(blocks)
-            chain.up_sent_stamps[arms, write, j] = stamps
-            chain.up_lost[arms, write, j] = lost[:, 1, j]
-            arrives = delivered & ~chain.up_lost[arms, due, j]
-            if arrives.any():
-                # The receiver maps with its own angles, as its encoders read them now, and the sender's length.
-                receivers = arms[arrives]
-                rotation = module_rotation(m.angles[receivers, j + 1])
-                sent = chain.up_sent_blocks[receivers, due[arrives], j]
-                chain.up_blocks[receivers, j + 1] = _map_blocks(sent, rotation, self._offsets[j], inverse=True)
-                chain.up_stamps[receivers, j + 1] = chain.up_sent_stamps[receivers, due[arrives], j]
+        """One control step of both directions on every link of every arm: every module sends, every
+        due message is delivered.
 
-    def _deliver_down(self, chain: _Chain, sender: int, arms: np.ndarray, slots: np.ndarray) -> None:
-        """Module ``sender − 1`` of ``arms`` receives what ``sender`` sent at ``slots``, mapped into its frame."""
-        receiver = sender - 1
-        rotation = module_rotation(chain.down_angles[arms, slots, sender])
-        offset = self._offsets[receiver]
-        goal = chain.down_goal[arms, slots, sender].reshape(-1, 2, 3)
-        chain.goal[arms, receiver] = (_rotate(rotation, goal) + offset).reshape(-1, 6)
-        chain.goal_stamp[arms, receiver] = chain.down_goal_stamp[arms, slots, sender]
-        chain.down_blocks[arms, receiver] = _map_blocks(
-            chain.down_sent_blocks[arms, slots, sender], rotation, offset, inverse=False
+        With latency no message crosses two hops in one step: the messages sent ``L`` steps ago are
+        delivered, then every module sends from what it holds now. Without latency a message is relayed
+        on in the step it arrives, as the processors do: ``N − 1`` relay rounds take the end effector's
+        news to the base (and the base's neighbour readings up), each round every link at once.
+        """
+        n = self.constants.num_modules
+        slots = self._latency + 1
+        write, due = chain.tick % slots, (chain.tick + 1) % slots
+        chain.sent[:, write] = True
+        delivered = chain.sent[:, due]  # (B,) the links of the arm have carried a message that long
+        lost = dropout < self._dropout if dropout is not None else np.zeros((chain.step.shape[0], 2, n), dtype=bool)
+        own = self._own_blocks(m)
+        if self._latency:
+            self._deliver(chain, due, delivered, m)
+            self._send(chain, write, own, lost, m)
+            return
+        for _ in range(n - 1):
+            self._send(chain, write, own, lost, m)
+            self._deliver(chain, due, delivered, m)
+
+    def _send(self, chain: _Chain, slot: int, own: np.ndarray, lost: np.ndarray, m: Measurement) -> None:
+        """Every module's messages from what it holds now into ring ``slot``: towards the base its
+        ^iP_a, ^iP_d (the end effector's from its own tip and camera), its readings and its angles;
+        towards the end effector its readings."""
+        n = self.constants.num_modules
+        goal = chain.goal.copy()
+        tip = self._offsets[n - 1]
+        goal[:, n - 1, :3] = tip
+        goal[:, n - 1, 3:] = tip + m.goal_from_end_effector
+        goal_stamp = chain.goal_stamp.copy()
+        goal_stamp[:, n - 1] = chain.step
+        chain.down_goal[:, slot] = self._quantised(goal)
+        chain.down_goal_stamp[:, slot] = goal_stamp
+        blocks, stamps = self._forwarded(own, chain.step, chain.down_blocks, chain.down_stamps)
+        chain.down_sent_blocks[:, slot] = self._quantised_blocks(blocks)
+        chain.down_sent_stamps[:, slot] = stamps
+        chain.down_angles[:, slot] = m.angles
+        chain.down_lost[:, slot] = lost[:, 0]
+        if not self.hops:
+            return
+        blocks, stamps = self._forwarded(own, chain.step, chain.up_blocks, chain.up_stamps)
+        chain.up_sent_blocks[:, slot] = self._quantised_blocks(blocks)
+        chain.up_sent_stamps[:, slot] = stamps
+        chain.up_lost[:, slot] = lost[:, 1]
+
+    def _deliver(self, chain: _Chain, slot: int, delivered: np.ndarray, m: Measurement) -> None:
+        """Every message of ring ``slot`` that was not lost reaches its neighbour, mapped into its frame
+        (eqs. 2-3): module ``i`` from ``i + 1`` by the sender's angles, module ``i + 1`` from ``i`` by its
+        own angles as its encoders read them now and the sender's length. Others keep what they held."""
+        offsets = self._offsets[:-1, None, :]  # (N − 1, 1, 3): l_i of module i, receiver down, sender up
+        # Towards the base: receivers 0 … N − 2 from senders 1 … N − 1.
+        arrives = (delivered[:, None] & ~chain.down_lost[:, slot, 1:])[..., None]  # (B, N − 1, 1)
+        rotation = module_rotation(chain.down_angles[:, slot, 1:])
+        goal = _rotate(rotation, chain.down_goal[:, slot, 1:].reshape(*arrives.shape[:2], 2, 3)) + offsets
+        chain.goal[:, :-1] = np.where(arrives, goal.reshape(*arrives.shape[:2], 6), chain.goal[:, :-1])
+        chain.goal_stamp[:, :-1] = np.where(
+            arrives[..., 0], chain.down_goal_stamp[:, slot, 1:], chain.goal_stamp[:, :-1]
         )
-        chain.down_stamps[arms, receiver] = chain.down_sent_stamps[arms, slots, sender]
+        if not self.hops:
+            return
+        blocks = _map_blocks(chain.down_sent_blocks[:, slot, 1:], rotation, offsets, inverse=False)
+        chain.down_blocks[:, :-1] = np.where(arrives[..., None], blocks, chain.down_blocks[:, :-1])
+        chain.down_stamps[:, :-1] = np.where(arrives, chain.down_sent_stamps[:, slot, 1:], chain.down_stamps[:, :-1])
+        # Towards the end effector: receivers 1 … N − 1 from senders 0 … N − 2.
+        arrives = (delivered[:, None] & ~chain.up_lost[:, slot, :-1])[..., None]
+        rotation = module_rotation(m.angles[:, 1:])
+        blocks = _map_blocks(chain.up_sent_blocks[:, slot, :-1], rotation, offsets, inverse=True)
+        chain.up_blocks[:, 1:] = np.where(arrives[..., None], blocks, chain.up_blocks[:, 1:])
+        chain.up_stamps[:, 1:] = np.where(arrives, chain.up_sent_stamps[:, slot, :-1], chain.up_stamps[:, 1:])
 
     def _forwarded(
         self, own: np.ndarray, step: np.ndarray, blocks: np.ndarray, stamps: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The readings a module sends on: its own ``(B, 9)``, then the ``k − 1`` nearest it holds."""
+        """The readings every module sends on: its own ``(B, N, 9)``, then the ``k − 1`` nearest it holds."""
         k = self.hops
         if k == 0:
-            return blocks, stamps  # (B, 0, 9) and (B, 0): nothing to forward
-        forwarded = np.concatenate([own[:, None], blocks[:, : k - 1]], axis=1)
-        forwarded_stamps = np.concatenate([step[:, None], stamps[:, : k - 1]], axis=1)
-        return forwarded, forwarded_stamps
+            return blocks, stamps  # (B, N, 0, 9) and (B, N, 0): nothing to forward
+        forwarded = np.concatenate([own[:, :, None], blocks[:, :, : k - 1]], axis=2)
+        now = np.broadcast_to(step[:, None, None], (*stamps.shape[:2], 1))
+        return forwarded, np.concatenate([now, stamps[:, :, : k - 1]], axis=2)
 
     def _own_blocks(self, m: Measurement) -> np.ndarray:
         """``(B, N, 9)``: every module's own reading in its own frame, as a neighbour block."""
@@ -440,53 +482,51 @@ class ChainObserver:
         control_dt: float,
     ) -> np.ndarray:
         n, k = self.constants.num_modules, self.hops
-        step = chain.step
-        base = observation_matrix(readings, goal, healthy, self.constants).astype(float)
-        goal_info = chain.goal.copy()
+        step, b = chain.step, chain.step.shape[0]
+        width = OBS_DIM + 2 * k * NEIGHBOUR_DIM
+        # Written straight into the float32 result: each value is rounded once, as a cast at the end would.
+        out = np.empty((b, n, width + (1 + 2 * k if self.ages_observed else 0)), dtype=np.float32)
+        out[..., :OBS_DIM] = observation_matrix(readings, goal, healthy, self.constants)
         tip = self._offsets[n - 1]
-        goal_info[:, n - 1, :3] = tip
-        goal_info[:, n - 1, 3:] = tip + m.goal_from_end_effector
-        goal_stamps = chain.goal_stamp.copy()
-        goal_stamps[:, n - 1] = step
+        out[..., 0:6] = chain.goal
+        out[:, n - 1, 0:3] = tip
+        out[:, n - 1, 3:6] = tip + m.goal_from_end_effector
         fires = m.proximity[..., None]
-        base[..., 0:6] = goal_info
-        base[..., OBS["joint_angles"]] = _wrapped(m.angles)
-        base[..., OBS["proximity"]] = fires
-        base[..., OBS["obstacle_point"]] = np.where(fires, m.obstacle_point, 0.0)
-        base[..., OBS["obstacle_distance"]] = m.obstacle_distance[..., None]
-        parts = [base]
-        b = step.shape[0]
+        out[..., OBS["joint_angles"]] = _wrapped(m.angles)
+        out[..., OBS["proximity"]] = fires
+        out[..., OBS["obstacle_point"]] = np.where(fires, m.obstacle_point, 0.0)
+        out[..., OBS["obstacle_distance"]] = m.obstacle_distance[..., None]
         blocks = np.concatenate([chain.down_blocks, chain.up_blocks], axis=2)  # (B, N, 2k, 9): +1 … +k, −1 … −k
-        if k:
-            parts.append(blocks.reshape(b, n, 2 * k * NEIGHBOUR_DIM))
+        out[..., OBS_DIM:width] = blocks.reshape(b, n, 2 * k * NEIGHBOUR_DIM)
         if self.ages_observed:
+            goal_stamps = chain.goal_stamp.copy()
+            goal_stamps[:, n - 1] = step
             block_stamps = np.concatenate([chain.down_stamps, chain.up_stamps], axis=2)
             present = blocks[..., NEIGHBOUR["present"].start] > 0.5
-            ages = np.concatenate(
-                [(step[:, None] - goal_stamps)[..., None], np.where(present, step[:, None, None] - block_stamps, 0)],
-                axis=2,
-            )
-            parts.append(np.minimum(ages * control_dt, MAX_AGE_S))
-        return np.concatenate(parts, axis=2).astype(np.float32)
+            out[..., width] = np.minimum((step[:, None] - goal_stamps) * control_dt, MAX_AGE_S)
+            ages = np.where(present, step[:, None, None] - block_stamps, 0)
+            out[..., width + 1 :] = np.minimum(ages * control_dt, MAX_AGE_S)
+        return out
 
 
 def _rotate(rotations: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``R p`` for ``(B, 3, 3)`` rotations and ``(B, P, 3)`` points, elementwise (batch-independent rounding)."""
-    r = rotations[:, None]
+    """``R p`` for rotations ``(…, 3, 3)`` and points ``(…, P, 3)``, elementwise (batch-independent rounding)."""
+    r = rotations[..., None, :, :]
     return points[..., 0:1] * r[..., :, 0] + points[..., 1:2] * r[..., :, 1] + points[..., 2:3] * r[..., :, 2]
 
 
 def _rotate_back(rotations: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``Rᵀ p`` for ``(B, 3, 3)`` rotations and ``(B, P, 3)`` points, elementwise."""
-    r = rotations[:, None]
+    """``Rᵀ p`` for rotations ``(…, 3, 3)`` and points ``(…, P, 3)``, elementwise."""
+    r = rotations[..., None, :, :]
     return points[..., 0:1] * r[..., 0, :] + points[..., 1:2] * r[..., 1, :] + points[..., 2:3] * r[..., 2, :]
 
 
 def _map_blocks(blocks: np.ndarray, rotation: np.ndarray, offset: np.ndarray, inverse: bool) -> np.ndarray:
-    """Neighbour blocks ``(B, k, 9)``' points into the receiver's frame: ``R p + o`` or, ``inverse``,
-    ``Rᵀ (p − o)``; idle blocks keep their zero points."""
+    """Neighbour blocks ``(…, k, 9)``' points into the receiver's frame: ``R p + o`` or, ``inverse``,
+    ``Rᵀ (p − o)`` (``rotation`` ``(…, 3, 3)``, ``offset`` broadcasting to ``(…, 1, 3)``); idle blocks keep
+    their zero points."""
     out = blocks.copy()
-    if not blocks.shape[1]:
+    if not blocks.shape[-2]:
         return out
     fires = blocks[..., NEIGHBOUR["proximity"].start, None] > 0.5
     for name in ("arm_point", "obstacle_point"):

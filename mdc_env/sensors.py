@@ -57,7 +57,7 @@ __all__ = [
     "SensorsConfig",
     "Measurement",
     "Noise",
-    "draw_noise",
+    "NoiseStreams",
     "parse_sensors",
     "measure",
     "rotate_back",
@@ -237,35 +237,71 @@ class Measurement:
 
 @dataclass
 class Noise:
-    """One step's random draws of ``B`` arms, each arm's from its own generator (see :func:`draw_noise`)."""
+    """One step's random draws of ``B`` arms, each arm's from its own generator (see :class:`NoiseStreams`)."""
 
     camera: np.ndarray | None  # (B, 4) standard normal: bearing (3) and range (1)
     proximity: np.ndarray | None  # (B, N, 5) uniform: miss, phantom, phantom gap, angle and height
     dropout: np.ndarray | None  # (B, 2, N) uniform: loss of each message towards the base, towards the tip
 
 
-def draw_noise(
-    rngs: Sequence[np.random.Generator], num_modules: int, config: SensorsConfig | None, dropout: bool
-) -> Noise:
-    """This step's draws for every arm: each generator gives its arm's camera normals, then one uniform
-    block for the proximity sensors and the message losses, whatever the readings (reproducible)."""
-    n = num_modules
-    camera = config is not None and config.camera is not None
-    proximity = config is not None and config.proximity is not None
-    uniform_count = (5 * n if proximity else 0) + (2 * n if dropout else 0)
-    normals = np.array([rng.standard_normal(4) for rng in rngs]) if camera else None
-    uniforms = np.array([rng.random(uniform_count) for rng in rngs]) if uniform_count else None
-    b = len(rngs)
-    sensed = None
-    if proximity:  # per module: (miss, phantom) for all modules, then (gap, angle, height) for all
-        sensed = np.concatenate(
-            [uniforms[:, : 2 * n].reshape(b, n, 2), uniforms[:, 2 * n : 5 * n].reshape(b, n, 3)], axis=2
-        )
-    return Noise(
-        camera=normals,
-        proximity=sensed,
-        dropout=uniforms[:, uniform_count - 2 * n :].reshape(b, 2, n) if dropout else None,
-    )
+class NoiseStreams:
+    """The noise of ``B`` arms, each arm's from its own generator, whatever the readings (reproducible).
+
+    An arm's generator gives its draws :data:`CHUNK_STEPS` control steps at a time: the camera's
+    standard normals, then one uniform block per step for the proximity sensors and the message losses.
+    One call per arm and chunk instead of per step (on a large batch, per-step calls would cost as
+    much as everything else the models do); an arm's stream depends on its generator only, so an arm
+    draws the same noise in any batch.
+    """
+
+    #: Control steps of noise drawn at once per arm (bounded: a few kB per arm).
+    CHUNK_STEPS = 32
+
+    def __init__(self, num_arms: int, num_modules: int, config: SensorsConfig | None, dropout: bool) -> None:
+        n, k = num_modules, self.CHUNK_STEPS
+        self.num_modules = n
+        self.camera = config is not None and config.camera is not None
+        self.proximity = config is not None and config.proximity is not None
+        self.dropout = bool(dropout)
+        self.uniform_count = (5 * n if self.proximity else 0) + (2 * n if self.dropout else 0)
+        self._rngs: list[np.random.Generator | None] = [None] * num_arms
+        self._normals = np.zeros((num_arms, k, 4))
+        self._uniforms = np.zeros((num_arms, k, self.uniform_count))
+        self._next = np.full(num_arms, k)  # the chunk step each arm draws next; k: refill first
+
+    def restart(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
+        """Arms ``rows`` draw from ``rngs`` from now on (a fresh chunk at their next draw)."""
+        for row, rng in zip(rows, rngs, strict=True):
+            self._rngs[row] = rng
+        self._next[rows] = self.CHUNK_STEPS
+
+    def draw(self, rows: np.ndarray) -> Noise:
+        """This step's noise of arms ``rows`` (each arm's next step of its own stream)."""
+        steps = self._next[rows]
+        for row in rows[steps >= self.CHUNK_STEPS]:
+            self._refill(int(row))
+        steps = self._next[rows]
+        self._next[rows] = steps + 1
+        n, b = self.num_modules, rows.size
+        normals = self._normals[rows, steps] if self.camera else None
+        uniforms = self._uniforms[rows, steps]
+        sensed = None
+        if self.proximity:  # per module: (miss, phantom) for all modules, then (gap, angle, height) for all
+            sensed = np.concatenate(
+                [uniforms[:, : 2 * n].reshape(b, n, 2), uniforms[:, 2 * n : 5 * n].reshape(b, n, 3)], axis=2
+            )
+        lost = uniforms[:, self.uniform_count - 2 * n :].reshape(b, 2, n) if self.dropout else None
+        return Noise(camera=normals, proximity=sensed, dropout=lost)
+
+    def _refill(self, row: int) -> None:
+        rng, k = self._rngs[row], self.CHUNK_STEPS
+        if rng is None:
+            raise RuntimeError(f"arm {row} has no noise generator: restart it first")
+        if self.camera:
+            self._normals[row] = rng.standard_normal((k, 4))
+        if self.uniform_count:
+            self._uniforms[row] = rng.random((k, self.uniform_count))
+        self._next[row] = 0
 
 
 def measure(

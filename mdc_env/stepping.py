@@ -214,4 +214,5 @@ class Observer:
         return self._saturated(self.chain.observe(readings, goal, healthy, control_dt))
 
     def _saturated(self, matrix: np.ndarray) -> np.ndarray:
-        return np.clip(matrix, self.space.low, self.space.high, out=matrix)
+        # np.minimum/np.maximum: np.clip's values without its Python-level wrapper.
+        return np.minimum(np.maximum(matrix, self.space.low, out=matrix), self.space.high, out=matrix)

@@ -162,6 +162,16 @@ class BatchedArmEnv:
         if seed is not None or not self._rngs:
             children = np.random.SeedSequence(seed).spawn(self.num_arms)
             self._rngs = [np.random.default_rng(child) for child in children]
+        # The limits' and the reward's buffers (its weights read here, as ModularArmEnv reads them at
+        # reset); the workspace's goal is this env's array, updated in place by every episode start.
+        self._workspace = Workspace(
+            self.constants,
+            self.physics.obstacles,
+            self.goal,
+            self.reward_weights,
+            self.success_tolerance,
+            self.control_dt,
+        )
         observations = self._start(np.arange(self.num_arms))
         return observations, self._infos(no_reward(self.num_arms), self._at_goal())
 
@@ -184,15 +194,6 @@ class BatchedArmEnv:
             raise ValueError(f"start pose of arm {bad} penetrates an obstacle")
         self.cycle[rows] = 0
         self.healthy[rows] = core.healthy_at(self.fail_times[rows], 0.0)
-        # Read at every episode start, so a change of reward_weights between steps takes effect there.
-        self._workspace = Workspace(
-            self.constants,
-            self.physics.obstacles,
-            self.goal,
-            self.reward_weights,
-            self.success_tolerance,
-            self.control_dt,
-        )
         if self.readings is None or rows.size == self.num_arms:
             self.readings = self._read()
         else:

@@ -181,9 +181,11 @@ def _same(single: dict[str, np.ndarray], batched: np.ndarray) -> bool:
     return np.array_equal(np.stack(list(single.values())), batched)
 
 
-def test_arm_k_of_a_batch_repeats_the_single_kinematic_env_bitwise_with_every_option_on():
+@pytest.mark.parametrize("latency", [2, 0], ids=["messages late", "messages relayed at once"])
+def test_arm_k_of_a_batch_repeats_the_single_kinematic_env_bitwise_with_every_option_on(latency):
     arms, seed, steps = 3, 11, 90
-    options = dict(EVERY_OPTION, obstacles=(BAR_ABOVE,))
+    comms = dict(EVERY_OPTION["comms"], latency_steps=latency)
+    options = dict(EVERY_OPTION, obstacles=(BAR_ABOVE,), comms=comms)
     batch = BatchedArmEnv(arms, "paper_reach", seed=seed, **options)
     singles = []
     for k in range(arms):
