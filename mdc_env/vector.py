@@ -61,7 +61,7 @@ class BatchedArmEnv:
         sensors: the sensor models, as :class:`ModularArmEnv` (:mod:`mdc_env.sensors`).
         backend: must be ``"kinematic"`` (accepted so ModularArmEnv keyword dicts can be reused).
         physics_dt, solver_iterations: accepted and ignored, as the single kinematic env does.
-        render_mode: must be ``None`` (the batch draws no pictures).
+        render_mode: must be ``None`` (the batch draws no pictures); ``render_size`` is ignored.
         **overrides: scenario overrides (``num_modules``, ``goal``, ``obstacles``, …), as
             :func:`mdc_env.scenarios.make_scenario`.
 
@@ -92,6 +92,7 @@ class BatchedArmEnv:
         physics_dt: float | None = None,
         solver_iterations: int | None = None,
         render_mode: str | None = None,
+        render_size: tuple[int, int] | None = None,
         **overrides: Any,
     ) -> None:
         if backend != "kinematic":

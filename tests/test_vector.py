@@ -231,7 +231,9 @@ def test_arm_k_of_a_batch_repeats_the_single_kinematic_env_bitwise_with_every_op
 
 
 def test_the_batched_env_accepts_every_single_env_keyword_and_refuses_pictures():
-    batch = BatchedArmEnv(2, "random_reach", seed=0, physics_dt=0.01, solver_iterations=50, render_mode=None)
+    batch = BatchedArmEnv(
+        2, "random_reach", seed=0, physics_dt=0.01, solver_iterations=50, render_mode=None, render_size=(64, 48)
+    )
     assert batch.reset()[0].shape == (2, 6, 18)
     with pytest.raises(ValueError, match="render_mode"):
         BatchedArmEnv(2, "random_reach", render_mode="rgb_array")
