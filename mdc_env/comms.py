@@ -210,7 +210,7 @@ class _Chain:
     down_goal_stamp: np.ndarray
     down_sent_blocks: np.ndarray
     down_sent_stamps: np.ndarray
-    down_angles: np.ndarray
+    down_rotations: np.ndarray  # Ry(θy) · Rx(θx) of the sender's angles as its encoders read them
     down_lost: np.ndarray
     up_sent_blocks: np.ndarray  # towards the end effector
     up_sent_stamps: np.ndarray
@@ -234,7 +234,7 @@ class _Chain:
             down_goal_stamp=zeros((b, s, n), dtype=ints),
             down_sent_blocks=zeros((b, s, n, k, NEIGHBOUR_DIM)),
             down_sent_stamps=zeros((b, s, n, k), dtype=ints),
-            down_angles=zeros((b, s, n, 2)),
+            down_rotations=zeros((b, s, n, 3, 3)),
             down_lost=zeros((b, s, n), dtype=bool),
             up_sent_blocks=zeros((b, s, n, k, NEIGHBOUR_DIM)),
             up_sent_stamps=zeros((b, s, n, k), dtype=ints),
@@ -261,7 +261,7 @@ _RINGS = frozenset(
         "down_goal_stamp",
         "down_sent_blocks",
         "down_sent_stamps",
-        "down_angles",
+        "down_rotations",
         "down_lost",
         "up_sent_blocks",
         "up_sent_stamps",
@@ -376,74 +376,81 @@ class ChainObserver:
         delivered = chain.sent[:, due]  # (B,) the links of the arm have carried a message that long
         lost = dropout < self._dropout if dropout is not None else np.zeros((chain.step.shape[0], 2, n), dtype=bool)
         own = self._own_blocks(m)
+        rotations = module_rotation(m.angles)  # (B, N, 3, 3) each module's Ry · Rx as its encoders read them
         if self._latency:
-            self._deliver(chain, due, delivered, m)
-            self._send(chain, write, own, lost, m)
+            self._deliver(chain, due, delivered, rotations)
+            self._send(chain, write, own, lost, rotations, m)
             return
         for _ in range(n - 1):
-            self._send(chain, write, own, lost, m)
-            self._deliver(chain, due, delivered, m)
+            self._send(chain, write, own, lost, rotations, m)
+            self._deliver(chain, due, delivered, rotations)
 
-    def _send(self, chain: _Chain, slot: int, own: np.ndarray, lost: np.ndarray, m: Measurement) -> None:
-        """Every module's messages from what it holds now into ring ``slot``: towards the base its
-        ^iP_a, ^iP_d (the end effector's from its own tip and camera), its readings and its angles;
-        towards the end effector its readings."""
+    def _send(
+        self, chain: _Chain, slot: int, own: np.ndarray, lost: np.ndarray, rotations: np.ndarray, m: Measurement
+    ) -> None:
+        """Every module's messages from what it holds now, written into ring ``slot``: towards the base its
+        ^iP_a, ^iP_d (the end effector's from its own tip and camera), its readings and its angles' rotation;
+        towards the end effector its readings. Transmitted lengths are quantised there."""
         n = self.constants.num_modules
-        goal = chain.goal.copy()
+        goal = chain.down_goal[:, slot]
+        goal[...] = chain.goal
         tip = self._offsets[n - 1]
         goal[:, n - 1, :3] = tip
         goal[:, n - 1, 3:] = tip + m.goal_from_end_effector
-        goal_stamp = chain.goal_stamp.copy()
-        goal_stamp[:, n - 1] = chain.step
-        chain.down_goal[:, slot] = self._quantised(goal)
-        chain.down_goal_stamp[:, slot] = goal_stamp
-        blocks, stamps = self._forwarded(own, chain.step, chain.down_blocks, chain.down_stamps)
-        chain.down_sent_blocks[:, slot] = self._quantised_blocks(blocks)
-        chain.down_sent_stamps[:, slot] = stamps
-        chain.down_angles[:, slot] = m.angles
+        self._quantise(goal)
+        stamp = chain.down_goal_stamp[:, slot]
+        stamp[...] = chain.goal_stamp
+        stamp[:, n - 1] = chain.step
+        self._forward(own, chain.down_blocks, chain.down_sent_blocks[:, slot])
+        self._forward_stamps(chain.step, chain.down_stamps, chain.down_sent_stamps[:, slot])
+        chain.down_rotations[:, slot] = rotations
         chain.down_lost[:, slot] = lost[:, 0]
         if not self.hops:
             return
-        blocks, stamps = self._forwarded(own, chain.step, chain.up_blocks, chain.up_stamps)
-        chain.up_sent_blocks[:, slot] = self._quantised_blocks(blocks)
-        chain.up_sent_stamps[:, slot] = stamps
+        self._forward(own, chain.up_blocks, chain.up_sent_blocks[:, slot])
+        self._forward_stamps(chain.step, chain.up_stamps, chain.up_sent_stamps[:, slot])
         chain.up_lost[:, slot] = lost[:, 1]
 
-    def _deliver(self, chain: _Chain, slot: int, delivered: np.ndarray, m: Measurement) -> None:
+    def _deliver(self, chain: _Chain, slot: int, delivered: np.ndarray, rotations: np.ndarray) -> None:
         """Every message of ring ``slot`` that was not lost reaches its neighbour, mapped into its frame
         (eqs. 2-3): module ``i`` from ``i + 1`` by the sender's angles, module ``i + 1`` from ``i`` by its
         own angles as its encoders read them now and the sender's length. Others keep what they held."""
         offsets = self._offsets[:-1, None, :]  # (N − 1, 1, 3): l_i of module i, receiver down, sender up
         # Towards the base: receivers 0 … N − 2 from senders 1 … N − 1.
-        arrives = (delivered[:, None] & ~chain.down_lost[:, slot, 1:])[..., None]  # (B, N − 1, 1)
-        rotation = module_rotation(chain.down_angles[:, slot, 1:])
-        goal = _rotate(rotation, chain.down_goal[:, slot, 1:].reshape(*arrives.shape[:2], 2, 3)) + offsets
-        chain.goal[:, :-1] = np.where(arrives, goal.reshape(*arrives.shape[:2], 6), chain.goal[:, :-1])
-        chain.goal_stamp[:, :-1] = np.where(
-            arrives[..., 0], chain.down_goal_stamp[:, slot, 1:], chain.goal_stamp[:, :-1]
-        )
+        arrives = delivered[:, None] & ~chain.down_lost[:, slot, 1:]  # (B, N − 1)
+        rotation = chain.down_rotations[:, slot, 1:]
+        b, links = arrives.shape
+        goal = _rotate(rotation, chain.down_goal[:, slot, 1:].reshape(b, links, 2, 3)) + offsets
+        np.copyto(chain.goal[:, :-1], goal.reshape(b, links, 6), where=arrives[..., None])
+        np.copyto(chain.goal_stamp[:, :-1], chain.down_goal_stamp[:, slot, 1:], where=arrives)
         if not self.hops:
             return
         blocks = _map_blocks(chain.down_sent_blocks[:, slot, 1:], rotation, offsets, inverse=False)
-        chain.down_blocks[:, :-1] = np.where(arrives[..., None], blocks, chain.down_blocks[:, :-1])
-        chain.down_stamps[:, :-1] = np.where(arrives, chain.down_sent_stamps[:, slot, 1:], chain.down_stamps[:, :-1])
+        np.copyto(chain.down_blocks[:, :-1], blocks, where=arrives[..., None, None])
+        np.copyto(chain.down_stamps[:, :-1], chain.down_sent_stamps[:, slot, 1:], where=arrives[..., None])
         # Towards the end effector: receivers 1 … N − 1 from senders 0 … N − 2.
-        arrives = (delivered[:, None] & ~chain.up_lost[:, slot, :-1])[..., None]
-        rotation = module_rotation(m.angles[:, 1:])
-        blocks = _map_blocks(chain.up_sent_blocks[:, slot, :-1], rotation, offsets, inverse=True)
-        chain.up_blocks[:, 1:] = np.where(arrives[..., None], blocks, chain.up_blocks[:, 1:])
-        chain.up_stamps[:, 1:] = np.where(arrives, chain.up_sent_stamps[:, slot, :-1], chain.up_stamps[:, 1:])
+        arrives = delivered[:, None] & ~chain.up_lost[:, slot, :-1]
+        blocks = _map_blocks(chain.up_sent_blocks[:, slot, :-1], rotations[:, 1:], offsets, inverse=True)
+        np.copyto(chain.up_blocks[:, 1:], blocks, where=arrives[..., None, None])
+        np.copyto(chain.up_stamps[:, 1:], chain.up_sent_stamps[:, slot, :-1], where=arrives[..., None])
 
-    def _forwarded(
-        self, own: np.ndarray, step: np.ndarray, blocks: np.ndarray, stamps: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The readings every module sends on: its own ``(B, N, 9)``, then the ``k − 1`` nearest it holds."""
+    def _forward(self, own: np.ndarray, held: np.ndarray, out: np.ndarray) -> None:
+        """Into ``out`` ``(B, N, k, 9)``: the readings every module sends on, its own ``(B, N, 9)`` then the
+        ``k − 1`` nearest it holds, lengths quantised."""
         k = self.hops
         if k == 0:
-            return blocks, stamps  # (B, N, 0, 9) and (B, N, 0): nothing to forward
-        forwarded = np.concatenate([own[:, :, None], blocks[:, :, : k - 1]], axis=2)
-        now = np.broadcast_to(step[:, None, None], (*stamps.shape[:2], 1))
-        return forwarded, np.concatenate([now, stamps[:, :, : k - 1]], axis=2)
+            return
+        out[:, :, 0] = own
+        out[:, :, 1:] = held[:, :, : k - 1]
+        self._quantise(out[..., _LENGTHS])
+
+    def _forward_stamps(self, step: np.ndarray, stamps: np.ndarray, out: np.ndarray) -> None:
+        """Into ``out`` ``(B, N, k)``: when the readings :meth:`_forward` sends were measured."""
+        k = self.hops
+        if k == 0:
+            return
+        out[:, :, 0] = step[:, None]
+        out[:, :, 1:] = stamps[:, :, : k - 1]
 
     def _own_blocks(self, m: Measurement) -> np.ndarray:
         """``(B, N, 9)``: every module's own reading in its own frame, as a neighbour block."""
@@ -458,18 +465,13 @@ class ChainObserver:
         blocks[..., NEIGHBOUR["obstacle_distance"]] = m.obstacle_distance[..., None]
         return blocks
 
-    def _quantised(self, values: np.ndarray) -> np.ndarray:
+    def _quantise(self, values: np.ndarray) -> None:
+        """Round transmitted lengths (m) to multiples of ``quantisation_m``, in place."""
         q = self._quantum
-        return values if q is None else np.round(values / q) * q
-
-    def _quantised_blocks(self, blocks: np.ndarray) -> np.ndarray:
-        q = self._quantum
-        if q is None:
-            return blocks
-        out = blocks.copy()
-        lengths = slice(NEIGHBOUR["arm_point"].start, NEIGHBOUR["obstacle_distance"].stop)
-        out[..., lengths] = np.round(blocks[..., lengths] / q) * q
-        return out
+        if q is not None:
+            np.divide(values, q, out=values)
+            np.round(values, out=values)
+            np.multiply(values, q, out=values)
 
     # -- the observation ----------------------------------------------------------------------------
     def _assemble(
@@ -526,14 +528,21 @@ def _map_blocks(blocks: np.ndarray, rotation: np.ndarray, offset: np.ndarray, in
     ``Rᵀ (p − o)`` (``rotation`` ``(…, 3, 3)``, ``offset`` broadcasting to ``(…, 1, 3)``); idle blocks keep
     their zero points."""
     out = blocks.copy()
-    if not blocks.shape[-2]:
+    k = blocks.shape[-2]
+    if not k:
         return out
+    # The arm point and the obstacle point are adjacent in a block: both mapped in one call.
+    points = blocks[..., _POINTS].reshape(*blocks.shape[:-2], 2 * k, 3)
+    mapped = _rotate_back(rotation, points - offset) if inverse else _rotate(rotation, points) + offset
     fires = blocks[..., NEIGHBOUR["proximity"].start, None] > 0.5
-    for name in ("arm_point", "obstacle_point"):
-        points = blocks[..., NEIGHBOUR[name]]
-        mapped = _rotate_back(rotation, points - offset) if inverse else _rotate(rotation, points) + offset
-        out[..., NEIGHBOUR[name]] = np.where(fires, mapped, 0.0)
+    out[..., _POINTS] = np.where(fires, mapped.reshape(*blocks.shape[:-1], 6), 0.0)
     return out
+
+
+#: A neighbour block's two points (arm point, obstacle point), adjacent: 6 entries.
+_POINTS = slice(NEIGHBOUR["arm_point"].start, NEIGHBOUR["obstacle_point"].stop)
+#: A neighbour block's transmitted lengths (m): its points and its obstacle distance.
+_LENGTHS = slice(NEIGHBOUR["arm_point"].start, NEIGHBOUR["obstacle_distance"].stop)
 
 
 def _wrapped(angles: np.ndarray) -> np.ndarray:
