@@ -525,17 +525,22 @@ def _rotate_back(rotations: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def _map_blocks(blocks: np.ndarray, rotation: np.ndarray, offset: np.ndarray, inverse: bool) -> np.ndarray:
     """Neighbour blocks ``(…, k, 9)``' points into the receiver's frame: ``R p + o`` or, ``inverse``,
-    ``Rᵀ (p − o)`` (``rotation`` ``(…, 3, 3)``, ``offset`` broadcasting to ``(…, 1, 3)``); idle blocks keep
-    their zero points."""
+    ``Rᵀ (p − o)`` (``rotation`` ``(…, 3, 3)``, ``offset`` broadcasting to ``(…, 1, 3)``).
+
+    Only firing blocks are mapped (usually few): an idle block's points are 0 wherever it is
+    (every block is built so, and mapping keeps it so).
+    """
     out = blocks.copy()
-    k = blocks.shape[-2]
-    if not k:
+    fires = blocks[..., NEIGHBOUR["proximity"].start] > 0.5  # (…, k)
+    if not fires.any():
         return out
-    # The arm point and the obstacle point are adjacent in a block: both mapped in one call.
-    points = blocks[..., _POINTS].reshape(*blocks.shape[:-2], 2 * k, 3)
-    mapped = _rotate_back(rotation, points - offset) if inverse else _rotate(rotation, points) + offset
-    fires = blocks[..., NEIGHBOUR["proximity"].start, None] > 0.5
-    out[..., _POINTS] = np.where(fires, mapped.reshape(*blocks.shape[:-1], 6), 0.0)
+    where = np.nonzero(fires)
+    links = where[:-1]
+    points = blocks[..., _POINTS][where].reshape(-1, 2, 3)  # the arm point and the obstacle point
+    shift = np.broadcast_to(offset, (*blocks.shape[:-2], 1, 3))[links]
+    turn = rotation[links]
+    mapped = _rotate_back(turn, points - shift) if inverse else _rotate(turn, points) + shift
+    out[..., _POINTS][where] = mapped.reshape(-1, 6)
     return out
 
 
