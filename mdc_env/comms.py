@@ -469,9 +469,9 @@ class ChainObserver:
         """Round transmitted lengths (m) to multiples of ``quantisation_m``, in place."""
         q = self._quantum
         if q is not None:
-            np.divide(values, q, out=values)
-            np.round(values, out=values)
-            np.multiply(values, q, out=values)
+            steps = np.divide(values, q)  # contiguous, whatever the view: the rounding runs on it
+            np.round(steps, out=steps)
+            np.multiply(steps, q, out=values)
 
     # -- the observation ----------------------------------------------------------------------------
     def _assemble(
@@ -498,16 +498,20 @@ class ChainObserver:
         out[..., OBS["proximity"]] = fires
         out[..., OBS["obstacle_point"]] = np.where(fires, m.obstacle_point, 0.0)
         out[..., OBS["obstacle_distance"]] = m.obstacle_distance[..., None]
-        blocks = np.concatenate([chain.down_blocks, chain.up_blocks], axis=2)  # (B, N, 2k, 9): +1 … +k, −1 … −k
-        out[..., OBS_DIM:width] = blocks.reshape(b, n, 2 * k * NEIGHBOUR_DIM)
+        half = OBS_DIM + k * NEIGHBOUR_DIM  # blocks +1 … +k, then −1 … −k
+        out[..., OBS_DIM:half] = chain.down_blocks.reshape(b, n, k * NEIGHBOUR_DIM)
+        out[..., half:width] = chain.up_blocks.reshape(b, n, k * NEIGHBOUR_DIM)
         if self.ages_observed:
             goal_stamps = chain.goal_stamp.copy()
             goal_stamps[:, n - 1] = step
-            block_stamps = np.concatenate([chain.down_stamps, chain.up_stamps], axis=2)
-            present = blocks[..., NEIGHBOUR["present"].start] > 0.5
             out[..., width] = np.minimum((step[:, None] - goal_stamps) * control_dt, MAX_AGE_S)
-            ages = np.where(present, step[:, None, None] - block_stamps, 0)
-            out[..., width + 1 :] = np.minimum(ages * control_dt, MAX_AGE_S)
+            for blocks, stamps, first in (
+                (chain.down_blocks, chain.down_stamps, width + 1),
+                (chain.up_blocks, chain.up_stamps, width + 1 + k),
+            ):
+                present = blocks[..., NEIGHBOUR["present"].start] > 0.5
+                ages = np.where(present, step[:, None, None] - stamps, 0)
+                out[..., first : first + k] = np.minimum(ages * control_dt, MAX_AGE_S)
         return out
 
 
