@@ -425,13 +425,13 @@ class ChainObserver:
         np.copyto(chain.goal_stamp[:, :-1], chain.down_goal_stamp[:, slot, 1:], where=arrives)
         if not self.hops:
             return
-        blocks = _map_blocks(chain.down_sent_blocks[:, slot, 1:], rotation, offsets, inverse=False)
-        np.copyto(chain.down_blocks[:, :-1], blocks, where=arrives[..., None, None])
+        _receive_blocks(chain.down_blocks[:, :-1], chain.down_sent_blocks[:, slot, 1:], arrives, rotation, offsets)
         np.copyto(chain.down_stamps[:, :-1], chain.down_sent_stamps[:, slot, 1:], where=arrives[..., None])
         # Towards the end effector: receivers 1 … N − 1 from senders 0 … N − 2.
         arrives = delivered[:, None] & ~chain.up_lost[:, slot, :-1]
-        blocks = _map_blocks(chain.up_sent_blocks[:, slot, :-1], rotations[:, 1:], offsets, inverse=True)
-        np.copyto(chain.up_blocks[:, 1:], blocks, where=arrives[..., None, None])
+        _receive_blocks(
+            chain.up_blocks[:, 1:], chain.up_sent_blocks[:, slot, :-1], arrives, rotations[:, 1:], offsets, inverse=True
+        )
         np.copyto(chain.up_stamps[:, 1:], chain.up_sent_stamps[:, slot, :-1], where=arrives[..., None])
 
     def _forward(self, own: np.ndarray, held: np.ndarray, out: np.ndarray) -> None:
@@ -527,25 +527,32 @@ def _rotate_back(rotations: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points[..., 0:1] * r[..., 0, :] + points[..., 1:2] * r[..., 1, :] + points[..., 2:3] * r[..., 2, :]
 
 
-def _map_blocks(blocks: np.ndarray, rotation: np.ndarray, offset: np.ndarray, inverse: bool) -> np.ndarray:
-    """Neighbour blocks ``(…, k, 9)``' points into the receiver's frame: ``R p + o`` or, ``inverse``,
-    ``Rᵀ (p − o)`` (``rotation`` ``(…, 3, 3)``, ``offset`` broadcasting to ``(…, 1, 3)``).
+def _receive_blocks(
+    held: np.ndarray,
+    sent: np.ndarray,
+    arrives: np.ndarray,
+    rotation: np.ndarray,
+    offset: np.ndarray,
+    inverse: bool = False,
+) -> None:
+    """Receivers whose message ``arrives`` ``(…,)`` take its neighbour blocks ``sent`` ``(…, k, 9)`` into
+    ``held``, their points mapped into the receiver's frame: ``R p + o`` or, ``inverse``, ``Rᵀ (p − o)``
+    (``rotation`` ``(…, 3, 3)``, ``offset`` broadcasting to ``(…, 1, 3)``).
 
     Only firing blocks are mapped (usually few): an idle block's points are 0 wherever it is
     (every block is built so, and mapping keeps it so).
     """
-    out = blocks.copy()
-    fires = blocks[..., NEIGHBOUR["proximity"].start] > 0.5  # (…, k)
+    np.copyto(held, sent, where=arrives[..., None, None])
+    fires = (sent[..., NEIGHBOUR["proximity"].start] > 0.5) & arrives[..., None]  # (…, k)
     if not fires.any():
-        return out
+        return
     where = np.nonzero(fires)
     links = where[:-1]
-    points = blocks[..., _POINTS][where].reshape(-1, 2, 3)  # the arm point and the obstacle point
-    shift = np.broadcast_to(offset, (*blocks.shape[:-2], 1, 3))[links]
+    points = sent[..., _POINTS][where].reshape(-1, 2, 3)  # the arm point and the obstacle point
+    shift = np.broadcast_to(offset, (*sent.shape[:-2], 1, 3))[links]
     turn = rotation[links]
     mapped = _rotate_back(turn, points - shift) if inverse else _rotate(turn, points) + shift
-    out[..., _POINTS][where] = mapped.reshape(-1, 6)
-    return out
+    held[..., _POINTS][where] = mapped.reshape(-1, 6)
 
 
 #: A neighbour block's two points (arm point, obstacle point), adjacent: 6 entries.

@@ -353,13 +353,13 @@ def _proximity(
     missed = proximity & (draws[..., 0] >= sensor.detection_probability)
     phantom = ~proximity & (draws[..., 1] < sensor.false_positive_rate)
     proximity = (proximity & ~missed) | phantom
-    point[missed] = 0.0
-    distance[missed] = sensor_range[missed]
-    if phantom.any():
-        gap = draws[..., 2] * sensor_range  # axis to the phantom surface (m)
-        angle = 2.0 * math.pi * draws[..., 3]
-        height = draws[..., 4] * constants.lengths
-        ghost = np.stack([gap * np.cos(angle), gap * np.sin(angle), height], axis=-1)
-        point[phantom] = ghost[phantom]
-        distance[phantom] = gap[phantom]
+    np.copyto(point, 0.0, where=missed[..., None])
+    np.copyto(distance, sensor_range, where=missed)
+    if phantom.any():  # a few sensors: only theirs are drawn in space
+        ghosts = draws[phantom]
+        gap = ghosts[:, 2] * sensor_range[phantom]  # axis to the phantom surface (m)
+        angle = 2.0 * math.pi * ghosts[:, 3]
+        height = ghosts[:, 4] * np.broadcast_to(constants.lengths, phantom.shape)[phantom]
+        point[phantom] = np.stack([gap * np.cos(angle), gap * np.sin(angle), height], axis=-1)
+        distance[phantom] = gap
     return proximity, point, distance
