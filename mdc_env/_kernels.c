@@ -1,7 +1,8 @@
 /* Compiled kernels of mdc_env.core: the per-step arithmetic of B arms of N modules among M obstacles.
  *
- * Every function here has a numpy reference in mdc_env/core.py or mdc_env/actuators.py (the
- * `_numpy` functions), which it must match to rounding (tests/test_kernels.py). numpy's per-call
+ * Every function here has a numpy reference in mdc_env/core.py, mdc_env/actuators.py,
+ * mdc_env/sim/kinematic.py or mdc_env/comms.py (the `_numpy` functions), which it must match to
+ * rounding (tests/test_kernels.py; the relay bitwise, tests/test_comms.py). numpy's per-call
  * cost (about 1 us) dominates the arithmetic on arrays of 2 to 72 numbers, which is why this
  * exists: one call here replaces 50 to 100 numpy calls.
  *
@@ -1301,6 +1302,185 @@ done:
     return result;
 }
 
+/* ---- relay -----------------------------------------------------------------------------------
+ * relay(goal (B,N,6), goal_stamp (B,N) int64, down_blocks (B,N,K,9), down_stamps (B,N,K) int64,
+ *       up_blocks (B,N,K,9), up_stamps (B,N,K) int64,
+ *       ring_goal (B,S,N,6), ring_goal_stamp (B,S,N) int64, ring_down_blocks (B,S,N,K,9),
+ *       ring_down_stamps (B,S,N,K) int64, ring_rotations (B,S,N,3,3), ring_down_lost (B,S,N) bool,
+ *       ring_up_blocks (B,S,N,K,9), ring_up_stamps (B,S,N,K) int64, ring_up_lost (B,S,N) bool,
+ *       own (B,N,9), rotations (B,N,3,3), goal_from_end_effector (B,3), lengths (N,), step (B,) int64,
+ *       lost (B,2,N) bool, delivered (B,) bool, write, due, rounds, quantum)
+ * One control step of the chain of module processors of B arms (mdc_env.comms.ChainObserver;
+ * numpy reference ChainObserver._relay_numpy): with latency (rounds < 0) the messages of ring slot
+ * `due` are delivered, then every module sends into slot `write`; without (rounds = N - 1, write =
+ * due) every module sends and every message is delivered, `rounds` times. quantum <= 0: exact. */
+typedef struct {
+    Py_ssize_t n, k, s;
+    double *goal, *down_blocks, *up_blocks;
+    long long *goal_stamp, *down_stamps, *up_stamps;
+    double *ring_goal, *ring_down_blocks, *ring_rotations, *ring_up_blocks;
+    long long *ring_goal_stamp, *ring_down_stamps, *ring_up_stamps;
+    char *ring_down_lost, *ring_up_lost;
+    const double *own, *rotations, *tip_goal, *lengths;
+    const long long *step;
+    const char *lost, *delivered;
+    double quantum;
+} Relay;
+
+static double quantised(double x, double q) { return q > 0.0 ? nearbyint(x / q) * q : x; }
+
+/* Module j of arm b sends its messages into ring slot `slot`. */
+static void relay_send(const Relay *r, Py_ssize_t b, Py_ssize_t slot) {
+    const Py_ssize_t n = r->n, k = r->k, s = r->s, blk = 9 * k;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        const Py_ssize_t at = (b * s + slot) * n + j; /* (b, slot, j) */
+        double *g = r->ring_goal + 6 * at;
+        if (j == n - 1) {
+            const double l = r->lengths[j];
+            const double *e = r->tip_goal + 3 * b;
+            g[0] = 0.0, g[1] = 0.0, g[2] = l;
+            g[3] = 0.0 + e[0], g[4] = 0.0 + e[1], g[5] = l + e[2];
+            r->ring_goal_stamp[at] = r->step[b];
+        } else {
+            memcpy(g, r->goal + 6 * (b * n + j), 6 * sizeof(double));
+            r->ring_goal_stamp[at] = r->goal_stamp[b * n + j];
+        }
+        for (int c = 0; c < 6; c++) g[c] = quantised(g[c], r->quantum);
+        memcpy(r->ring_rotations + 9 * at, r->rotations + 9 * (b * n + j), 9 * sizeof(double));
+        r->ring_down_lost[at] = r->lost[(2 * b) * n + j];
+        r->ring_up_lost[at] = r->lost[(2 * b + 1) * n + j];
+        if (!k) continue;
+        for (int dir = 0; dir < 2; dir++) {
+            const double *held = (dir ? r->up_blocks : r->down_blocks) + blk * (b * n + j);
+            const long long *held_stamps = (dir ? r->up_stamps : r->down_stamps) + k * (b * n + j);
+            double *out = (dir ? r->ring_up_blocks : r->ring_down_blocks) + blk * at;
+            long long *out_stamps = (dir ? r->ring_up_stamps : r->ring_down_stamps) + k * at;
+            memcpy(out, r->own + 9 * (b * n + j), 9 * sizeof(double));
+            memcpy(out + 9, held, 9 * (k - 1) * sizeof(double));
+            out_stamps[0] = r->step[b];
+            memcpy(out_stamps + 1, held_stamps, (k - 1) * sizeof(long long));
+            for (Py_ssize_t h = 0; h < k; h++)
+                for (int c = 2; c < 9; c++) out[9 * h + c] = quantised(out[9 * h + c], r->quantum);
+        }
+    }
+}
+
+/* R p (+ offset z) or R^T (p - offset z), term by term as the numpy reference sums them. */
+static void map_point(const double *rot, const double *p, double offset_z, int inverse, double *out) {
+    if (inverse) {
+        const double x = p[0] - 0.0, y = p[1] - 0.0, z = p[2] - offset_z;
+        for (int c = 0; c < 3; c++) out[c] = x * rot[c] + y * rot[3 + c] + z * rot[6 + c];
+    } else {
+        for (int c = 0; c < 3; c++) out[c] = p[0] * rot[3 * c] + p[1] * rot[3 * c + 1] + p[2] * rot[3 * c + 2];
+        out[0] += 0.0, out[1] += 0.0, out[2] += offset_z;
+    }
+}
+
+/* The held neighbour blocks `held` take the sent ones, points mapped where they fire. */
+static void receive_blocks(const double *sent, double *held, Py_ssize_t k, const double *rot, double offset_z,
+                           int inverse) {
+    memcpy(held, sent, 9 * k * sizeof(double));
+    for (Py_ssize_t h = 0; h < k; h++) {
+        if (!(sent[9 * h + 1] > 0.5)) continue;
+        map_point(rot, sent + 9 * h + 2, offset_z, inverse, held + 9 * h + 2);
+        map_point(rot, sent + 9 * h + 5, offset_z, inverse, held + 9 * h + 5);
+    }
+}
+
+/* Every message of ring slot `slot` of arm b that was not lost reaches its neighbour. */
+static void relay_deliver(const Relay *r, Py_ssize_t b, Py_ssize_t slot) {
+    const Py_ssize_t n = r->n, k = r->k, s = r->s, blk = 9 * k;
+    if (!r->delivered[b]) return;
+    for (Py_ssize_t i = 0; i + 1 < n; i++) { /* towards the base: i from i + 1 */
+        const Py_ssize_t at = (b * s + slot) * n + i + 1;
+        if (r->ring_down_lost[at]) continue;
+        const double *rot = r->ring_rotations + 9 * at, *sent = r->ring_goal + 6 * at;
+        const double l = r->lengths[i];
+        double *g = r->goal + 6 * (b * n + i);
+        map_point(rot, sent, l, 0, g);
+        map_point(rot, sent + 3, l, 0, g + 3);
+        r->goal_stamp[b * n + i] = r->ring_goal_stamp[at];
+        if (!k) continue;
+        receive_blocks(r->ring_down_blocks + blk * at, r->down_blocks + blk * (b * n + i), k, rot, l, 0);
+        memcpy(r->down_stamps + k * (b * n + i), r->ring_down_stamps + k * at, k * sizeof(long long));
+    }
+    if (!k) return;
+    for (Py_ssize_t i = 1; i < n; i++) { /* towards the end effector: i from i - 1, by i's own angles */
+        const Py_ssize_t at = (b * s + slot) * n + i - 1;
+        if (r->ring_up_lost[at]) continue;
+        receive_blocks(r->ring_up_blocks + blk * at, r->up_blocks + blk * (b * n + i), k,
+                       r->rotations + 9 * (b * n + i), r->lengths[i - 1], 1);
+        memcpy(r->up_stamps + k * (b * n + i), r->ring_up_stamps + k * at, k * sizeof(long long));
+    }
+}
+
+static PyObject *k_relay(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 26, "relay")) return NULL;
+    const Py_ssize_t write = PyLong_AsSsize_t(args[22]), due = PyLong_AsSsize_t(args[23]);
+    const Py_ssize_t rounds = PyLong_AsSsize_t(args[24]);
+    const double quantum = PyFloat_AsDouble(args[25]);
+    if (PyErr_Occurred()) return NULL;
+    NEW_BUFFERS(bufs);
+    PyObject *result = NULL;
+    Relay r;
+    r.step = take(&bufs, args[19], 'q', 0, -1, "step");
+    if (!r.step) goto done;
+    const Py_ssize_t nb = items_of(&bufs);
+    r.lengths = take(&bufs, args[18], 'd', 0, -1, "lengths");
+    if (!r.lengths) goto done;
+    r.n = items_of(&bufs);
+    const Py_ssize_t n = r.n;
+    r.ring_down_lost = take(&bufs, args[11], '?', 1, -1, "ring_down_lost");
+    if (!r.ring_down_lost) goto done;
+    r.s = (nb && n) ? items_of(&bufs) / (nb * n) : 0;
+    r.down_stamps = take(&bufs, args[3], 'q', 1, -1, "down_stamps");
+    if (!r.down_stamps) goto done;
+    r.k = (nb && n) ? items_of(&bufs) / (nb * n) : 0;
+    const Py_ssize_t k = r.k, s = r.s, bn = nb * n, bsn = nb * s * n;
+    if (write < 0 || write >= s || due < 0 || due >= s) {
+        PyErr_SetString(PyExc_ValueError, "relay: ring slots out of range");
+        goto done;
+    }
+#define TAKE(field, index, kind, w, count) \
+    r.field = take(&bufs, args[index], kind, w, count, #field); \
+    if (!r.field) goto done
+    TAKE(goal, 0, 'd', 1, bn * 6);
+    TAKE(goal_stamp, 1, 'q', 1, bn);
+    TAKE(down_blocks, 2, 'd', 1, bn * k * 9);
+    TAKE(up_blocks, 4, 'd', 1, bn * k * 9);
+    TAKE(up_stamps, 5, 'q', 1, bn * k);
+    TAKE(ring_goal, 6, 'd', 1, bsn * 6);
+    TAKE(ring_goal_stamp, 7, 'q', 1, bsn);
+    TAKE(ring_down_blocks, 8, 'd', 1, bsn * k * 9);
+    TAKE(ring_down_stamps, 9, 'q', 1, bsn * k);
+    TAKE(ring_rotations, 10, 'd', 1, bsn * 9);
+    TAKE(ring_up_blocks, 12, 'd', 1, bsn * k * 9);
+    TAKE(ring_up_stamps, 13, 'q', 1, bsn * k);
+    TAKE(ring_up_lost, 14, '?', 1, bsn);
+    TAKE(own, 15, 'd', 0, bn * 9);
+    TAKE(rotations, 16, 'd', 0, bn * 9);
+    TAKE(tip_goal, 17, 'd', 0, nb * 3);
+    TAKE(lost, 20, '?', 0, nb * 2 * n);
+    TAKE(delivered, 21, '?', 0, nb);
+#undef TAKE
+    r.quantum = quantum;
+    for (Py_ssize_t b = 0; b < nb; b++) {
+        if (rounds < 0) {
+            relay_deliver(&r, b, due);
+            relay_send(&r, b, write);
+        } else {
+            for (Py_ssize_t round = 0; round < rounds; round++) {
+                relay_send(&r, b, write);
+                relay_deliver(&r, b, due);
+            }
+        }
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&bufs);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"geometry", (PyCFunction)(void (*)(void))k_geometry, METH_FASTCALL, "Frames and link/obstacle geometry."},
     {"sense", (PyCFunction)(void (*)(void))k_sense, METH_FASTCALL, "Proximity sensing, distance, clearance."},
@@ -1311,12 +1491,13 @@ static PyMethodDef methods[] = {
     {"gather_actions", (PyCFunction)(void (*)(void))k_gather_actions, METH_FASTCALL, "Action dict to array."},
     {"all_within", (PyCFunction)(void (*)(void))k_all_within, METH_FASTCALL, "|values| <= bounds elementwise."},
     {"contact_sweep", (PyCFunction)(void (*)(void))k_contact_sweep, METH_FASTCALL, "Kinematic steps through contacts."},
+    {"relay", (PyCFunction)(void (*)(void))k_relay, METH_FASTCALL, "One step of the chain of module processors."},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "mdc_env._kernels",
-    "Compiled kernels of mdc_env.core (numpy references in mdc_env.core and mdc_env.actuators).", -1, methods,
+    "Compiled kernels of mdc_env (numpy references in mdc_env.core, .actuators, .sim.kinematic, .comms).", -1, methods,
     NULL, NULL, NULL, NULL,
 };
 

@@ -54,7 +54,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from gymnasium import spaces
 
-from mdc_env import messages
+from mdc_env import kernels, messages
 from mdc_env.bounds import REFERENCE_LIMITS, ObservationLimits
 from mdc_env.core import OBS, OBS_DIM, ArmConstants, Readings, observation_matrix
 from mdc_env.kinematics import module_rotation
@@ -373,20 +373,70 @@ class ChainObserver:
         slots = self._latency + 1
         write, due = chain.tick % slots, (chain.tick + 1) % slots
         chain.sent[:, write] = True
-        delivered = chain.sent[:, due]  # (B,) the links of the arm have carried a message that long
+        delivered = np.ascontiguousarray(chain.sent[:, due])  # (B,) the arm's links have carried a message so long
         lost = dropout < self._dropout if dropout is not None else np.zeros((chain.step.shape[0], 2, n), dtype=bool)
         own = self._own_blocks(m)
         rotations = module_rotation(m.angles)  # (B, N, 3, 3) each module's Ry · Rx as its encoders read them
-        if self._latency:
+        rounds = -1 if self._latency else n - 1
+        self._relay(chain, own, rotations, m.goal_from_end_effector, lost, delivered, write, due, rounds)
+
+    def _relay(
+        self,
+        chain: _Chain,
+        own: np.ndarray,
+        rotations: np.ndarray,
+        tip_goal: np.ndarray,
+        lost: np.ndarray,
+        delivered: np.ndarray,
+        write: int,
+        due: int,
+        rounds: int,
+    ) -> None:
+        """The relay of :meth:`_exchange`: ``rounds < 0`` delivers ring slot ``due`` and sends into
+        ``write`` once (with latency), else sends and delivers ``rounds`` times (without)."""
+        c = chain
+        kernels.compiled.relay(
+            *(c.goal, c.goal_stamp, c.down_blocks, c.down_stamps, c.up_blocks, c.up_stamps),
+            *(c.down_goal, c.down_goal_stamp, c.down_sent_blocks, c.down_sent_stamps, c.down_rotations),
+            *(c.down_lost, c.up_sent_blocks, c.up_sent_stamps, c.up_lost),
+            own,
+            rotations,
+            np.ascontiguousarray(tip_goal, dtype=float),
+            self.constants.lengths,
+            c.step,
+            lost,
+            delivered,
+            write,
+            due,
+            rounds,
+            -1.0 if self._quantum is None else self._quantum,
+        )
+
+    def _relay_numpy(
+        self,
+        chain: _Chain,
+        own: np.ndarray,
+        rotations: np.ndarray,
+        tip_goal: np.ndarray,
+        lost: np.ndarray,
+        delivered: np.ndarray,
+        write: int,
+        due: int,
+        rounds: int,
+    ) -> None:
+        """The numpy reference of :meth:`_relay`."""
+        if rounds < 0:
             self._deliver(chain, due, delivered, rotations)
-            self._send(chain, write, own, lost, rotations, m)
+            self._send(chain, write, own, lost, rotations, tip_goal)
             return
-        for _ in range(n - 1):
-            self._send(chain, write, own, lost, rotations, m)
+        for _ in range(rounds):
+            self._send(chain, write, own, lost, rotations, tip_goal)
             self._deliver(chain, due, delivered, rotations)
 
+    _relay = kernels.choose("relay", _relay, _relay_numpy)
+
     def _send(
-        self, chain: _Chain, slot: int, own: np.ndarray, lost: np.ndarray, rotations: np.ndarray, m: Measurement
+        self, chain: _Chain, slot: int, own: np.ndarray, lost: np.ndarray, rotations: np.ndarray, tip_goal: np.ndarray
     ) -> None:
         """Every module's messages from what it holds now, written into ring ``slot``: towards the base its
         ^iP_a, ^iP_d (the end effector's from its own tip and camera), its readings and its angles' rotation;
@@ -396,7 +446,7 @@ class ChainObserver:
         goal[...] = chain.goal
         tip = self._offsets[n - 1]
         goal[:, n - 1, :3] = tip
-        goal[:, n - 1, 3:] = tip + m.goal_from_end_effector
+        goal[:, n - 1, 3:] = tip + tip_goal
         self._quantise(goal)
         stamp = chain.down_goal_stamp[:, slot]
         stamp[...] = chain.goal_stamp

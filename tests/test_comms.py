@@ -286,3 +286,46 @@ def test_config_round_trips_through_a_mapping():
     config = CommsConfig(latency_steps=2, dropout=0.1, quantisation_m=0.001)
     assert parse_comms(config.as_dict()) == config
     assert parse_comms(None) is None
+
+
+class _WithoutRelay:
+    """The compiled kernels without ``relay``, as an older build has them: the chain runs its numpy reference."""
+
+    def __init__(self, compiled):
+        self._compiled = compiled
+
+    def __getattr__(self, name):
+        if name == "relay":
+            raise AttributeError(name)
+        return getattr(self._compiled, name)
+
+
+def _chain_rollout(latency: int, steps: int = 60) -> np.ndarray:
+    env = mdc_env.parallel_env(
+        scenario="blocking_bars",
+        backend="kinematic",
+        neighbour_hops=2,
+        comms={"latency_steps": latency, "dropout": 0.3, "quantisation_m": 0.002},
+        sensors={"camera": True, "proximity": {"detection_probability": 0.7, "false_positive_rate": 0.3}},
+    )
+    obs, _ = env.reset(seed=4)
+    out = [np.stack(list(obs.values()))]
+    for step in range(steps):
+        obs, *_ = env.step(_actions(step, len(env.possible_agents)))
+        out.append(np.stack(list(obs.values())))
+        if not env.agents:
+            obs, _ = env.reset()
+            out.append(np.stack(list(obs.values())))
+    env.close()
+    return np.array(out)
+
+
+@pytest.mark.skipif(not kernels.available("relay"), reason="compiled kernels not built")
+@pytest.mark.parametrize("latency", [0, 2], ids=["relayed at once", "late"])
+def test_the_compiled_relay_equals_its_numpy_reference_bitwise(monkeypatch, latency):
+    compiled = _chain_rollout(latency)
+    monkeypatch.setattr(kernels, "compiled", _WithoutRelay(kernels.compiled))
+    reference = _chain_rollout(latency)
+    np.testing.assert_array_equal(compiled, reference)
+    blocks = compiled[..., OBS_DIM : OBS_DIM + 4 * NEIGHBOUR_DIM].reshape(*compiled.shape[:2], 4, NEIGHBOUR_DIM)
+    assert (blocks[..., NEIGHBOUR["proximity"]] > 0.5).any()  # mapped neighbour readings were compared too
