@@ -1481,6 +1481,100 @@ done:
     return result;
 }
 
+/* ---- chain_observations ----------------------------------------------------------------------
+ * chain_observations(base (B,N,18) float32, goal (B,N,6), goal_stamp (B,N) int64, down_blocks (B,N,K,9),
+ *                    down_stamps (B,N,K) int64, up_blocks (B,N,K,9), up_stamps (B,N,K) int64,
+ *                    angles (B,N,2), proximity (B,N) bool, obstacle_point (B,N,3), obstacle_distance (B,N),
+ *                    goal_from_end_effector (B,3), lengths (N,), step (B,) int64, control_dt, max_age,
+ *                    ages (bool), out (B,N,D) float32)
+ * The observations the chain of module processors builds (numpy reference
+ * ChainObserver._assemble_numpy): the exact observation `base` with the held ^iP_a, ^iP_d, the measured
+ * angles (wrapped into [-pi, pi]) and proximity readings, the neighbour blocks and, with `ages`, their ages. */
+static double wrapped_angle(double a) {
+    if (!(fabs(a) > M_PI)) return a;
+    const double b = 2.0 * M_PI;
+    double mod = fmod(a + M_PI, b); /* numpy's remainder: the sign of the divisor */
+    if (mod) {
+        if ((b < 0) != (mod < 0)) mod += b;
+    } else {
+        mod = copysign(0.0, b);
+    }
+    return mod - M_PI;
+}
+
+static double age_of(long long steps, double dt, double max_age) {
+    const double age = (double)steps * dt;
+    return age <= max_age ? age : max_age;
+}
+
+static PyObject *k_chain_observations(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (!check_nargs(nargs, 18, "chain_observations")) return NULL;
+    const double dt = PyFloat_AsDouble(args[14]), max_age = PyFloat_AsDouble(args[15]);
+    const int ages = PyObject_IsTrue(args[16]);
+    if (PyErr_Occurred() || ages < 0) return NULL;
+    NEW_BUFFERS(bufs);
+    PyObject *result = NULL;
+    const long long *step = take(&bufs, args[13], 'q', 0, -1, "step");
+    if (!step) goto done;
+    const Py_ssize_t nb = items_of(&bufs);
+    const double *lengths = take(&bufs, args[12], 'd', 0, -1, "lengths");
+    if (!lengths) goto done;
+    const Py_ssize_t n = items_of(&bufs), bn = nb * n;
+    const long long *down_stamps = take(&bufs, args[4], 'q', 0, -1, "down_stamps");
+    if (!down_stamps) goto done;
+    const Py_ssize_t k = bn ? items_of(&bufs) / bn : 0;
+    const float *base = take(&bufs, args[0], 'f', 0, bn * 18, "base");
+    const double *goal = base ? take(&bufs, args[1], 'd', 0, bn * 6, "goal") : NULL;
+    const long long *goal_stamp = goal ? take(&bufs, args[2], 'q', 0, bn, "goal_stamp") : NULL;
+    const double *down_blocks = goal_stamp ? take(&bufs, args[3], 'd', 0, bn * k * 9, "down_blocks") : NULL;
+    const double *up_blocks = down_blocks ? take(&bufs, args[5], 'd', 0, bn * k * 9, "up_blocks") : NULL;
+    const long long *up_stamps = up_blocks ? take(&bufs, args[6], 'q', 0, bn * k, "up_stamps") : NULL;
+    const double *angles = up_stamps ? take(&bufs, args[7], 'd', 0, bn * 2, "angles") : NULL;
+    const char *proximity = angles ? take(&bufs, args[8], '?', 0, bn, "proximity") : NULL;
+    const double *point = proximity ? take(&bufs, args[9], 'd', 0, bn * 3, "obstacle_point") : NULL;
+    const double *distance = point ? take(&bufs, args[10], 'd', 0, bn, "obstacle_distance") : NULL;
+    const double *tip_goal = distance ? take(&bufs, args[11], 'd', 0, nb * 3, "goal_from_end_effector") : NULL;
+    const Py_ssize_t width = 18 + 18 * k, dim = width + (ages ? 1 + 2 * k : 0);
+    float *out = tip_goal ? take(&bufs, args[17], 'f', 1, bn * dim, "out") : NULL;
+    if (!out) goto done;
+    for (Py_ssize_t b = 0; b < nb; b++) {
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const Py_ssize_t m = b * n + i;
+            float *o = out + dim * m;
+            memcpy(o, base + 18 * m, 18 * sizeof(float));
+            if (i == n - 1) {
+                const double l = lengths[i];
+                const double *e = tip_goal + 3 * b;
+                o[0] = 0.0f, o[1] = 0.0f, o[2] = (float)l;
+                o[3] = (float)(0.0 + e[0]), o[4] = (float)(0.0 + e[1]), o[5] = (float)(l + e[2]);
+            } else {
+                for (int c = 0; c < 6; c++) o[c] = (float)goal[6 * m + c];
+            }
+            o[6] = (float)wrapped_angle(angles[2 * m]);
+            o[7] = (float)wrapped_angle(angles[2 * m + 1]);
+            const int fires = proximity[m] != 0;
+            o[10] = fires ? 1.0f : 0.0f;
+            for (int c = 0; c < 3; c++) o[11 + c] = fires ? (float)point[3 * m + c] : 0.0f;
+            o[14] = (float)distance[m];
+            for (Py_ssize_t x = 0; x < 9 * k; x++) {
+                o[18 + x] = (float)down_blocks[9 * k * m + x];
+                o[18 + 9 * k + x] = (float)up_blocks[9 * k * m + x];
+            }
+            if (!ages) continue;
+            o[width] = (float)age_of(i == n - 1 ? 0 : step[b] - goal_stamp[m], dt, max_age);
+            for (Py_ssize_t h = 0; h < k; h++) {
+                const int down = down_blocks[9 * (k * m + h)] > 0.5, up = up_blocks[9 * (k * m + h)] > 0.5;
+                o[width + 1 + h] = (float)age_of(down ? step[b] - down_stamps[k * m + h] : 0, dt, max_age);
+                o[width + 1 + k + h] = (float)age_of(up ? step[b] - up_stamps[k * m + h] : 0, dt, max_age);
+            }
+        }
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&bufs);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"geometry", (PyCFunction)(void (*)(void))k_geometry, METH_FASTCALL, "Frames and link/obstacle geometry."},
     {"sense", (PyCFunction)(void (*)(void))k_sense, METH_FASTCALL, "Proximity sensing, distance, clearance."},
@@ -1492,6 +1586,8 @@ static PyMethodDef methods[] = {
     {"all_within", (PyCFunction)(void (*)(void))k_all_within, METH_FASTCALL, "|values| <= bounds elementwise."},
     {"contact_sweep", (PyCFunction)(void (*)(void))k_contact_sweep, METH_FASTCALL, "Kinematic steps through contacts."},
     {"relay", (PyCFunction)(void (*)(void))k_relay, METH_FASTCALL, "One step of the chain of module processors."},
+    {"chain_observations", (PyCFunction)(void (*)(void))k_chain_observations, METH_FASTCALL,
+     "The chain's observations."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -533,6 +533,36 @@ class ChainObserver:
         m: Measurement,
         control_dt: float,
     ) -> np.ndarray:
+        """The observations ``(B, N, D)`` float32 of what every module holds and measures now."""
+        n, k, b = self.constants.num_modules, self.hops, chain.step.shape[0]
+        out = np.empty((b, n, observation_dim(k, self.ages_observed)), dtype=np.float32)
+        kernels.compiled.chain_observations(
+            observation_matrix(readings, goal, healthy, self.constants),
+            *(chain.goal, chain.goal_stamp, chain.down_blocks, chain.down_stamps, chain.up_blocks, chain.up_stamps),
+            np.ascontiguousarray(m.angles, dtype=float),
+            np.ascontiguousarray(m.proximity, dtype=bool),
+            np.ascontiguousarray(m.obstacle_point, dtype=float),
+            np.ascontiguousarray(m.obstacle_distance, dtype=float),
+            np.ascontiguousarray(m.goal_from_end_effector, dtype=float),
+            self.constants.lengths,
+            chain.step,
+            float(control_dt),
+            MAX_AGE_S,
+            self.ages_observed,
+            out,
+        )
+        return out
+
+    def _assemble_numpy(
+        self,
+        chain: _Chain,
+        readings: Readings,
+        goal: np.ndarray,
+        healthy: np.ndarray,
+        m: Measurement,
+        control_dt: float,
+    ) -> np.ndarray:
+        """The numpy reference of :meth:`_assemble`."""
         n, k = self.constants.num_modules, self.hops
         step, b = chain.step, chain.step.shape[0]
         width = OBS_DIM + 2 * k * NEIGHBOUR_DIM
@@ -563,6 +593,8 @@ class ChainObserver:
                 ages = np.where(present, step[:, None, None] - stamps, 0)
                 out[..., first : first + k] = np.minimum(ages * control_dt, MAX_AGE_S)
         return out
+
+    _assemble = kernels.choose("chain_observations", _assemble, _assemble_numpy)
 
 
 def _rotate(rotations: np.ndarray, points: np.ndarray) -> np.ndarray:

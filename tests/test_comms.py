@@ -288,14 +288,14 @@ def test_config_round_trips_through_a_mapping():
     assert parse_comms(None) is None
 
 
-class _WithoutRelay:
-    """The compiled kernels without ``relay``, as an older build has them: the chain runs its numpy reference."""
+class _Without:
+    """The compiled kernels without one of them, as an older build has them: its numpy reference runs."""
 
-    def __init__(self, compiled):
-        self._compiled = compiled
+    def __init__(self, compiled, name: str):
+        self._compiled, self._name = compiled, name
 
     def __getattr__(self, name):
-        if name == "relay":
+        if name == self._name:
             raise AttributeError(name)
         return getattr(self._compiled, name)
 
@@ -320,12 +320,15 @@ def _chain_rollout(latency: int, steps: int = 60) -> np.ndarray:
     return np.array(out)
 
 
-@pytest.mark.skipif(not kernels.available("relay"), reason="compiled kernels not built")
+@pytest.mark.parametrize("kernel", ["relay", "chain_observations"])
 @pytest.mark.parametrize("latency", [0, 2], ids=["relayed at once", "late"])
-def test_the_compiled_relay_equals_its_numpy_reference_bitwise(monkeypatch, latency):
+def test_the_chain_kernels_equal_their_numpy_references_bitwise(monkeypatch, latency, kernel):
+    if not kernels.available(kernel):
+        pytest.skip("compiled kernels not built")
     compiled = _chain_rollout(latency)
-    monkeypatch.setattr(kernels, "compiled", _WithoutRelay(kernels.compiled))
+    monkeypatch.setattr(kernels, "compiled", _Without(kernels.compiled, kernel))
     reference = _chain_rollout(latency)
     np.testing.assert_array_equal(compiled, reference)
     blocks = compiled[..., OBS_DIM : OBS_DIM + 4 * NEIGHBOUR_DIM].reshape(*compiled.shape[:2], 4, NEIGHBOUR_DIM)
     assert (blocks[..., NEIGHBOUR["proximity"]] > 0.5).any()  # mapped neighbour readings were compared too
+    assert (compiled[..., -5:] > 0).any()  # and message ages
