@@ -1308,7 +1308,8 @@ done:
  *       ring_goal (B,S,N,6), ring_goal_stamp (B,S,N) int64, ring_down_blocks (B,S,N,K,9),
  *       ring_down_stamps (B,S,N,K) int64, ring_rotations (B,S,N,3,3), ring_down_lost (B,S,N) bool,
  *       ring_up_blocks (B,S,N,K,9), ring_up_stamps (B,S,N,K) int64, ring_up_lost (B,S,N) bool,
- *       own (B,N,9), rotations (B,N,3,3), goal_from_end_effector (B,3), lengths (N,), step (B,) int64,
+ *       proximity (B,N) bool, obstacle_point (B,N,3), obstacle_distance (B,N), rotations (B,N,3,3),
+ *       goal_from_end_effector (B,3), lengths (N,), step (B,) int64,
  *       lost (B,2,N) bool, delivered (B,) bool, write, due, rounds, quantum)
  * One control step of the chain of module processors of B arms (mdc_env.comms.ChainObserver;
  * numpy reference ChainObserver._relay_numpy): with latency (rounds < 0) the messages of ring slot
@@ -1321,13 +1322,30 @@ typedef struct {
     double *ring_goal, *ring_down_blocks, *ring_rotations, *ring_up_blocks;
     long long *ring_goal_stamp, *ring_down_stamps, *ring_up_stamps;
     char *ring_down_lost, *ring_up_lost;
-    const double *own, *rotations, *tip_goal, *lengths;
+    const char *proximity;
+    const double *point, *distance, *rotations, *tip_goal, *lengths;
     const long long *step;
     const char *lost, *delivered;
     double quantum;
 } Relay;
 
 static double quantised(double x, double q) { return q > 0.0 ? nearbyint(x / q) * q : x; }
+
+/* numpy's maximum and minimum (the first argument when it is NaN). */
+static double np_maximum(double a, double b) { return (a >= b || isnan(a)) ? a : b; }
+static double np_minimum(double a, double b) { return (a <= b || isnan(a)) ? a : b; }
+
+/* Module m's own reading as a neighbour block (ChainObserver._own_blocks). */
+static void own_block(const Relay *r, Py_ssize_t m, double length, double *out) {
+    const int fires = r->proximity[m] != 0;
+    const double *p = r->point + 3 * m;
+    out[0] = 1.0;
+    out[1] = fires ? 1.0 : 0.0;
+    out[2] = 0.0, out[3] = 0.0;
+    out[4] = fires ? np_minimum(np_maximum(p[2], 0.0), length) : 0.0;
+    for (int c = 0; c < 3; c++) out[5 + c] = fires ? p[c] : 0.0;
+    out[8] = r->distance[m];
+}
 
 /* Module j of arm b sends its messages into ring slot `slot`. */
 static void relay_send(const Relay *r, Py_ssize_t b, Py_ssize_t slot) {
@@ -1355,7 +1373,7 @@ static void relay_send(const Relay *r, Py_ssize_t b, Py_ssize_t slot) {
             const long long *held_stamps = (dir ? r->up_stamps : r->down_stamps) + k * (b * n + j);
             double *out = (dir ? r->ring_up_blocks : r->ring_down_blocks) + blk * at;
             long long *out_stamps = (dir ? r->ring_up_stamps : r->ring_down_stamps) + k * at;
-            memcpy(out, r->own + 9 * (b * n + j), 9 * sizeof(double));
+            own_block(r, b * n + j, r->lengths[j], out);
             memcpy(out + 9, held, 9 * (k - 1) * sizeof(double));
             out_stamps[0] = r->step[b];
             memcpy(out_stamps + 1, held_stamps, (k - 1) * sizeof(long long));
@@ -1415,18 +1433,18 @@ static void relay_deliver(const Relay *r, Py_ssize_t b, Py_ssize_t slot) {
 }
 
 static PyObject *k_relay(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (!check_nargs(nargs, 26, "relay")) return NULL;
-    const Py_ssize_t write = PyLong_AsSsize_t(args[22]), due = PyLong_AsSsize_t(args[23]);
-    const Py_ssize_t rounds = PyLong_AsSsize_t(args[24]);
-    const double quantum = PyFloat_AsDouble(args[25]);
+    if (!check_nargs(nargs, 28, "relay")) return NULL;
+    const Py_ssize_t write = PyLong_AsSsize_t(args[24]), due = PyLong_AsSsize_t(args[25]);
+    const Py_ssize_t rounds = PyLong_AsSsize_t(args[26]);
+    const double quantum = PyFloat_AsDouble(args[27]);
     if (PyErr_Occurred()) return NULL;
     NEW_BUFFERS(bufs);
     PyObject *result = NULL;
     Relay r;
-    r.step = take(&bufs, args[19], 'q', 0, -1, "step");
+    r.step = take(&bufs, args[21], 'q', 0, -1, "step");
     if (!r.step) goto done;
     const Py_ssize_t nb = items_of(&bufs);
-    r.lengths = take(&bufs, args[18], 'd', 0, -1, "lengths");
+    r.lengths = take(&bufs, args[20], 'd', 0, -1, "lengths");
     if (!r.lengths) goto done;
     r.n = items_of(&bufs);
     const Py_ssize_t n = r.n;
@@ -1457,11 +1475,13 @@ static PyObject *k_relay(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     TAKE(ring_up_blocks, 12, 'd', 1, bsn * k * 9);
     TAKE(ring_up_stamps, 13, 'q', 1, bsn * k);
     TAKE(ring_up_lost, 14, '?', 1, bsn);
-    TAKE(own, 15, 'd', 0, bn * 9);
-    TAKE(rotations, 16, 'd', 0, bn * 9);
-    TAKE(tip_goal, 17, 'd', 0, nb * 3);
-    TAKE(lost, 20, '?', 0, nb * 2 * n);
-    TAKE(delivered, 21, '?', 0, nb);
+    TAKE(proximity, 15, '?', 0, bn);
+    TAKE(point, 16, 'd', 0, bn * 3);
+    TAKE(distance, 17, 'd', 0, bn);
+    TAKE(rotations, 18, 'd', 0, bn * 9);
+    TAKE(tip_goal, 19, 'd', 0, nb * 3);
+    TAKE(lost, 22, '?', 0, nb * 2 * n);
+    TAKE(delivered, 23, '?', 0, nb);
 #undef TAKE
     r.quantum = quantum;
     for (Py_ssize_t b = 0; b < nb; b++) {

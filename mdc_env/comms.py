@@ -375,33 +375,34 @@ class ChainObserver:
         chain.sent[:, write] = True
         delivered = np.ascontiguousarray(chain.sent[:, due])  # (B,) the arm's links have carried a message so long
         lost = dropout < self._dropout if dropout is not None else np.zeros((chain.step.shape[0], 2, n), dtype=bool)
-        own = self._own_blocks(m)
         rotations = module_rotation(m.angles)  # (B, N, 3, 3) each module's Ry · Rx as its encoders read them
         rounds = -1 if self._latency else n - 1
-        self._relay(chain, own, rotations, m.goal_from_end_effector, lost, delivered, write, due, rounds)
+        self._relay(chain, m, rotations, lost, delivered, write, due, rounds)
 
     def _relay(
         self,
         chain: _Chain,
-        own: np.ndarray,
+        m: Measurement,
         rotations: np.ndarray,
-        tip_goal: np.ndarray,
         lost: np.ndarray,
         delivered: np.ndarray,
         write: int,
         due: int,
         rounds: int,
     ) -> None:
-        """The relay of :meth:`_exchange`: ``rounds < 0`` delivers ring slot ``due`` and sends into
-        ``write`` once (with latency), else sends and delivers ``rounds`` times (without)."""
+        """The relay of :meth:`_exchange` from this step's measurement ``m``: ``rounds < 0`` delivers ring
+        slot ``due`` and sends into ``write`` once (with latency), else sends and delivers ``rounds`` times
+        (without)."""
         c = chain
         kernels.compiled.relay(
             *(c.goal, c.goal_stamp, c.down_blocks, c.down_stamps, c.up_blocks, c.up_stamps),
             *(c.down_goal, c.down_goal_stamp, c.down_sent_blocks, c.down_sent_stamps, c.down_rotations),
             *(c.down_lost, c.up_sent_blocks, c.up_sent_stamps, c.up_lost),
-            own,
+            np.ascontiguousarray(m.proximity, dtype=bool),
+            np.ascontiguousarray(m.obstacle_point, dtype=float),
+            np.ascontiguousarray(m.obstacle_distance, dtype=float),
             rotations,
-            np.ascontiguousarray(tip_goal, dtype=float),
+            np.ascontiguousarray(m.goal_from_end_effector, dtype=float),
             self.constants.lengths,
             c.step,
             lost,
@@ -415,9 +416,8 @@ class ChainObserver:
     def _relay_numpy(
         self,
         chain: _Chain,
-        own: np.ndarray,
+        m: Measurement,
         rotations: np.ndarray,
-        tip_goal: np.ndarray,
         lost: np.ndarray,
         delivered: np.ndarray,
         write: int,
@@ -425,6 +425,7 @@ class ChainObserver:
         rounds: int,
     ) -> None:
         """The numpy reference of :meth:`_relay`."""
+        own, tip_goal = self._own_blocks(m), m.goal_from_end_effector
         if rounds < 0:
             self._deliver(chain, due, delivered, rotations)
             self._send(chain, write, own, lost, rotations, tip_goal)
