@@ -540,6 +540,7 @@ class ModularArmEnv(ParallelEnv):
         self._update_health(0.0)
         self.agents = list(self.possible_agents)
         self._readings = self._read()
+        # When the episode ends, read at reset as the reward weights are (one object, not three lookups a step).
         self._rules = EpisodeRules(self.max_cycles, self.terminate_on_success, self.terminate_on_contact)
         first = self._start_observer()
         at_goal = self._readings.distance.item() <= self._workspace.success_tolerance
@@ -686,7 +687,7 @@ class ModularArmEnv(ParallelEnv):
 
     def _infos(self, terms: list[float], success: bool) -> dict[str, dict[str, Any]]:
         """Every agent's info from the reward ``terms`` (in :data:`~mdc_env.core.ALL_REWARD_TERMS` order)
-        and the step's success (:attr:`mdc_env.stepping.Outcome.success`): flat, one number or bool per
+        and the step's success (:func:`mdc_env.stepping.episode_end`): flat, one number or bool per
         key (:mod:`mdc_env.infos`); the values of :func:`mdc_env.stepping.step_infos` for one arm."""
         r = self._readings
         assert r is not None
