@@ -51,3 +51,66 @@ def test_sb3_options_with_the_rllib_engine_are_refused_in_one_line(tmp_path):
     with pytest.raises(SystemExit, match=r"policies must be one of shared, per_position, got 'per_arm'"):
         rllib_engine.main(["--engine", "rllib", "--params", "policies=per_arm", "--log-folder", str(tmp_path)])
     assert list(tmp_path.iterdir()) == []
+
+
+# -- joining a cluster with Ray's token authentication (decided before Ray is imported) -------------------
+ADDRESS = "127.0.0.1:6379"
+
+
+def _home_with_token(tmp_path, token: str = "0123abcd" * 8):
+    home = tmp_path / "home"
+    (home / ".ray").mkdir(parents=True)
+    (home / ".ray" / "auth_token").write_text(token)
+    return home
+
+
+def test_a_token_in_rays_default_file_turns_token_authentication_on_for_an_explicit_address(tmp_path):
+    from mdc_training.rllib_engine import client_auth
+
+    environ: dict[str, str] = {}
+    auth = client_auth(ADDRESS, environ, _home_with_token(tmp_path))
+    assert environ == {"RAY_AUTH_MODE": "token"}
+    assert (auth.mode, auth.source) == ("token", "~/.ray/auth_token")
+
+
+def test_the_token_is_looked_for_in_rays_order_of_precedence(tmp_path):
+    from mdc_training.rllib_engine import client_auth
+
+    home = _home_with_token(tmp_path)
+    assert client_auth(ADDRESS, {"RAY_AUTH_TOKEN": "x", "RAY_AUTH_TOKEN_PATH": "/t"}, home).source == "RAY_AUTH_TOKEN"
+    assert client_auth(ADDRESS, {"RAY_AUTH_TOKEN_PATH": "/t"}, home).source == "RAY_AUTH_TOKEN_PATH=/t"
+    assert client_auth(ADDRESS, {}, tmp_path / "nobody").source is None
+
+
+def test_a_mode_the_user_set_is_kept_and_no_token_leaves_rays_default(tmp_path):
+    from mdc_training.rllib_engine import client_auth
+
+    environ = {"RAY_AUTH_MODE": "disabled"}
+    assert client_auth(ADDRESS, environ, _home_with_token(tmp_path)).mode == "disabled"
+    assert environ == {"RAY_AUTH_MODE": "disabled"}
+    environ = {}
+    assert client_auth(ADDRESS, environ, tmp_path / "nobody").mode is None and environ == {}
+
+
+def test_token_mode_without_any_token_is_one_line_saying_where_to_put_one(tmp_path):
+    from mdc_training.rllib_engine import client_auth
+
+    with pytest.raises(SystemExit) as exit_info:
+        client_auth(ADDRESS, {"RAY_AUTH_MODE": "token"}, tmp_path / "nobody")
+    message = str(exit_info.value.code)
+    assert "\n" not in message and "~/.ray/auth_token" in message and "ray get-auth-token" in message
+
+
+@pytest.mark.parametrize(
+    ("mode", "source", "fix"),
+    [
+        ("token", "~/.ray/auth_token", "put the head's token"),
+        ("disabled", None, "RAY_AUTH_MODE=disabled turns off here; unset it"),
+        (None, None, "copy the head's ~/.ray/auth_token here"),
+    ],
+)
+def test_a_refused_authentication_is_one_line_with_its_fix(mode, source, fix):
+    from mdc_training.rllib_engine import ClientAuth
+
+    line = ClientAuth(mode, source).failure(ADDRESS)
+    assert "\n" not in line and "refused this client's authentication" in line and fix in line

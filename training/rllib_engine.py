@@ -24,7 +24,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import dataclasses
 import json
+import logging
 import math
 import os
 import shlex
@@ -35,7 +37,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, MutableMapping, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -111,6 +113,14 @@ RESUME_OPTIONS = ("engine", "address", "resume", "timesteps", "no_progress")
 #: Seconds to wait for a Ray cluster named by ``--address`` before giving up.
 CONNECT_TIMEOUT_S = 10.0
 DEFAULT_RAY_PORT = 6379
+#: Ray's token authentication (Ray >= 2.52; ``ray start --head`` turns it on where a token exists): the mode
+#: variable, and where Ray reads the token, highest precedence first (Ray's "Token Sources and Precedence").
+AUTH_MODE_VAR = "RAY_AUTH_MODE"
+TOKEN_VAR = "RAY_AUTH_TOKEN"
+TOKEN_PATH_VAR = "RAY_AUTH_TOKEN_PATH"
+DEFAULT_TOKEN_FILE = "~/.ray/auth_token"
+#: What Ray's core logs when a cluster refuses a client's token (or its lack of one).
+AUTH_FAILURE_MARKERS = ("InvalidAuthToken", "Unauthenticated")
 #: Entries ``features: error`` appends to a module's observation (``mdc_training.features.ERROR_FEATURE_DIM``).
 ERROR_FEATURES = 4
 
@@ -329,6 +339,12 @@ def set_log_std(algo: Any, value: float) -> None:
 
 
 # -- Ray ------------------------------------------------------------------------------------------
+def quiet_rllib() -> None:
+    """RLlib's log notes on its new API stack and its own deprecations (e.g. ``RLModule(config=…)``, which
+    RLlib itself calls when loading a checkpoint) are not about the user's run: errors only."""
+    logging.getLogger("ray.rllib").setLevel(logging.ERROR)
+
+
 def _parse_address(address: str) -> tuple[str, int]:
     host, _, port = address.rpartition(":")
     if not host:
@@ -364,12 +380,9 @@ def ray_session(address: str | None, num_cpus: int, timeout_s: float = CONNECT_T
     """Ray for one run: an embedded local instance (``num_cpus``, no dashboard, a temporary directory
     removed afterwards, shut down at the end), or the cluster at ``address`` (disconnected at the end;
     the cluster keeps running)."""
-    import logging
-
     import ray
 
-    # RLlib's notes on its new API stack and deprecations, not about this run.
-    logging.getLogger("ray.rllib").setLevel(logging.ERROR)
+    quiet_rllib()
     if ray.is_initialized():  # a caller's Ray (tests, notebooks): use it, leave it running
         yield
         return
@@ -387,7 +400,7 @@ def ray_session(address: str | None, num_cpus: int, timeout_s: float = CONNECT_T
             )
         else:
             check_reachable(address, timeout_s)
-            _init_within(address, timeout_s)
+            _init_within(address, timeout_s, client_auth(address))
         yield
     finally:
         if ray.is_initialized():
@@ -412,47 +425,129 @@ def _exit_on_sigterm() -> Any:
     return signal.signal(signal.SIGTERM, stop)
 
 
-def _init_within(address: str, timeout_s: float) -> None:
-    """``ray.init(address=…)``, or one line and exit if it has not connected after ``3 * timeout_s``.
+def ray_token_source(environ: Mapping[str, str], home: Path) -> str | None:
+    """Where Ray will read this client's token, in Ray's order (:data:`TOKEN_VAR`, the file named by
+    :data:`TOKEN_PATH_VAR`, ``~/.ray/auth_token`` under ``home``), said as a user would look for it; None: no token."""
+    if environ.get(TOKEN_VAR):
+        return TOKEN_VAR
+    if environ.get(TOKEN_PATH_VAR):
+        return f"{TOKEN_PATH_VAR}={environ[TOKEN_PATH_VAR]}"
+    default = home / ".ray" / "auth_token"
+    if default.is_file() and default.stat().st_size > 0:
+        return DEFAULT_TOKEN_FILE
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class ClientAuth:
+    """How this process authenticates to a cluster: Ray's mode (None: unset, Ray's default) and the token's source."""
+
+    mode: str | None
+    source: str | None
+
+    def failure(self, address: str) -> str:
+        """The one line for a cluster that refused this client's authentication, with what to do."""
+        head = f"mdc-train: --address {address}: the Ray cluster refused this client's authentication"
+        if self.mode == "token":
+            return (
+                f"{head}: the token from {self.source} is not the cluster's; put the head's token "
+                f"(`ray get-auth-token` on the head prints it) in {DEFAULT_TOKEN_FILE} or {TOKEN_VAR}"
+            )
+        if self.mode is not None:
+            return (
+                f"{head}: it requires token authentication, which {AUTH_MODE_VAR}={self.mode} turns off here; unset it"
+            )
+        return (
+            f"{head}: it requires a token and this machine has none; copy the head's {DEFAULT_TOKEN_FILE} here, "
+            f"or set {TOKEN_VAR} to what `ray get-auth-token` prints on the head"
+        )
+
+
+def client_auth(address: str, environ: MutableMapping[str, str] | None = None, home: Path | None = None) -> ClientAuth:
+    """Token authentication for joining the cluster at ``address``, set in ``environ`` (``os.environ``) before Ray reads it.
+
+    Ray turns token authentication on by itself only for a local cluster it finds (``address="auto"``);
+    for an explicit address a client with a token would connect without it and be refused. So, as
+    Ray does for ``"auto"``: with :data:`AUTH_MODE_VAR` unset and a token where Ray looks for one,
+    the mode is set to ``token`` (a cluster without authentication accepts such a client too). A mode
+    the user set is kept. ``RAY_AUTH_MODE=token`` without any token is a one-line ``SystemExit``.
+    """
+    environ = os.environ if environ is None else environ
+    source = ray_token_source(environ, Path.home() if home is None else home)
+    mode = environ.get(AUTH_MODE_VAR)
+    if mode is None and source is not None:
+        environ[AUTH_MODE_VAR] = mode = "token"
+        _refresh_ray_config()
+    if mode == "token" and source is None:
+        raise SystemExit(
+            f"mdc-train: --address {address}: {AUTH_MODE_VAR}=token but this machine has no Ray token; copy the "
+            f"head's {DEFAULT_TOKEN_FILE} here, or set {TOKEN_VAR} to what `ray get-auth-token` prints on the head"
+        )
+    return ClientAuth(mode, source)
+
+
+def _refresh_ray_config() -> None:
+    """Ray reads :data:`AUTH_MODE_VAR` into its configuration on import: refresh it if Ray is imported already
+    (what Ray's own ``_enable_token_auth`` does)."""
+    if "ray._raylet" in sys.modules:
+        sys.modules["ray._raylet"].Config.initialize("")
+
+
+def _init_within(address: str, timeout_s: float, auth: ClientAuth) -> None:
+    """``ray.init(address=…)``, or one line and exit: when the cluster refuses the client's authentication
+    (as soon as Ray's core logs it), or when it has not connected after ``3 * timeout_s``.
 
     A port that accepts connections but is not a Ray head makes Ray's core log a warning a second
-    and retry for a long time (or for ever); its C-level stderr is held back during the attempt
-    and the process exits (status 1) with one line instead.
+    and retry for a long time (or for ever), and so does a cluster that refuses the client's token;
+    its C-level stderr is captured during the attempt, read for the refusal, and the process exits
+    (status 1) with one line instead.
     """
-    import logging
-
     import ray
 
     message = f"mdc-train: --address {address}: no Ray cluster answered"
-    with _stderr_held() as original_stderr:
+    with _stderr_captured() as (original_stderr, captured):
 
-        def give_up() -> None:
-            os.write(original_stderr, f"{message} within {3 * timeout_s:g} s (`ray start --head` there?)\n".encode())
-            os._exit(1)
+        def refused() -> bool:
+            return any(marker in captured.read_text(errors="replace") for marker in AUTH_FAILURE_MARKERS)
 
-        watchdog = threading.Timer(3 * timeout_s, give_up)
-        watchdog.daemon = True
-        watchdog.start()
+        def watch(done: threading.Event) -> None:
+            deadline = time.monotonic() + 3 * timeout_s
+            while not done.wait(0.2):
+                if refused():
+                    line = auth.failure(address)
+                elif time.monotonic() > deadline:
+                    line = f"{message} within {3 * timeout_s:g} s (`ray start --head` there?)"
+                else:
+                    continue
+                os.write(original_stderr, f"{line}\n".encode())
+                os._exit(1)  # ray.init cannot be interrupted from another thread
+
+        done = threading.Event()
+        threading.Thread(target=watch, args=(done,), daemon=True).start()
         try:
             ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
         except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise SystemExit(f"{message} ({str(exc).splitlines()[0]})") from None
+            reason = auth.failure(address) if refused() else f"{message} ({str(exc).splitlines()[0]})"
+            raise SystemExit(reason) from None
         finally:
-            watchdog.cancel()
+            done.set()
 
 
 @contextlib.contextmanager
-def _stderr_held() -> Iterator[int]:
-    """File descriptor 2 sent to /dev/null inside the block (C libraries write there directly); yields the original."""
+def _stderr_captured() -> Iterator[tuple[int, Path]]:
+    """File descriptor 2 sent to a temporary file inside the block (C libraries write there directly);
+    yields the original descriptor and the file's path. The file is removed afterwards."""
     sys.stderr.flush()
     original = os.dup(2)
-    try:
-        with open(os.devnull, "w") as sink:
-            os.dup2(sink.fileno(), 2)
-        yield original
-    finally:
-        os.dup2(original, 2)
-        os.close(original)
+    with tempfile.TemporaryDirectory(prefix="mdc-ray-stderr-") as folder:
+        captured = Path(folder) / "stderr.txt"
+        try:
+            with open(captured, "w") as sink:
+                os.dup2(sink.fileno(), 2)
+            yield original, captured
+        finally:
+            os.dup2(original, 2)
+            os.close(original)
 
 
 def local_num_cpus(params: Mapping[str, Any]) -> int:
@@ -505,6 +600,7 @@ class RLlibPolicy:
         path = Path(path)
         from ray.rllib.core.rl_module.multi_rl_module import MultiRLModule
 
+        quiet_rllib()
         try:
             # Absolute: RLlib reads checkpoints through pyarrow's file systems, which refuse relative paths.
             multi = MultiRLModule.from_checkpoint(_module_dir(path.resolve()))
