@@ -315,5 +315,6 @@ def test_ship_copies_the_checkpoint_directory_with_its_card(smoke_run, tmp_path)
     card = json.loads(card_path.read_text())
     assert model == tmp_path / "models" / "ppo_rllib_smoke" and (model / "rllib_checkpoint.json").is_file()
     assert card["engine"] == "rllib" and card["timesteps"] == 2400
+    assert card["source"].endswith("ppo_rllib/random_reach_1/final_model") and not Path(card["source"]).is_absolute()
     assert card["eval_at_these_timesteps"]["timesteps"] == 2400
     assert isinstance(make_policy(str(model)), rllib_engine.RLlibPolicy)

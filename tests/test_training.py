@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import shutil
 import sys
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -320,10 +322,56 @@ def test_ship_copies_the_model_with_a_card_read_from_the_run(tmp_path):
     with zipfile.ZipFile(model_zip) as archive:
         assert "_last_obs" not in json.loads(archive.read("data"))  # the training slots' rollout state is dropped
     assert card["seed"] == 9 and card["timesteps"] == 768 and card["timesteps_unit"] == "module-samples"
-    assert card["commands"] == (run / "command.txt").read_text().splitlines()
+    # Paths relative to the folder the command ran in, the log folder's parent: no folder of this machine.
+    log_folder = tmp_path.name
+    assert card["source"] == f"{log_folder}/ppo/random_reach_1/final_model.zip"
+    assert [line.replace(str(tmp_path), log_folder) for line in (run / "command.txt").read_text().splitlines()] == (
+        card["commands"]
+    )
+    assert str(tmp_path.parent) not in card_path.read_text()
     assert card["wall_seconds"] > 0
     assert card["eval_at_these_timesteps"]["timesteps"] == 768.0
     assert "mdc_success_rate" in card["eval_at_these_timesteps"]
+
+
+def _absolute_paths(text: str) -> list[str]:
+    return re.findall(r"(?<![\w.])/(?:work|tmp|home|root|Users)/[^\s\"]*", text)
+
+
+def test_no_shipped_card_names_a_folder_of_the_machine_that_trained_it():
+    models = Path(__file__).resolve().parents[1] / "models"
+    cards = list(models.rglob("*.json"))  # the cards, and the JSON files inside the RLlib checkpoint
+    assert len(cards) > 10
+    found = {str(p.relative_to(models)): _absolute_paths(p.read_text()) for p in cards}
+    assert not {name: paths for name, paths in found.items() if paths}
+
+
+def test_rewriting_old_cards_makes_their_paths_relative_and_leaves_the_weights_alone(tmp_path):
+    from mdc_training.ship import rewrite_cards
+
+    models = tmp_path / "models"
+    (models / "group").mkdir(parents=True)
+    weights = b"PK weights that must not change"
+    (models / "group" / "seed_0.zip").write_bytes(weights)
+    card = {
+        "model": "seed_0.zip",
+        "source": "/work/campaign/runs/ppo/blocking_bars_1/seed_0/final_model.zip",
+        "commands": [
+            "mdc-train --seeds 0-4 --init-from /work/campaign/imitation/chain.zip --log-folder /work/campaign/runs"
+        ],
+        "hyperparams": {"init_from": "/work/campaign/imitation/chain.zip", "n_steps": 32},
+    }
+    (models / "group" / "seed_0.json").write_text(json.dumps(card))
+    (models / "group" / "notes.json").write_text(json.dumps({"source": "/work/x/y/z/final_model.zip"}))  # no card
+
+    assert rewrite_cards(models) == [models / "group" / "seed_0.json"]
+    rewritten = json.loads((models / "group" / "seed_0.json").read_text())
+    assert rewritten["source"] == "runs/ppo/blocking_bars_1/seed_0/final_model.zip"
+    assert rewritten["commands"] == ["mdc-train --seeds 0-4 --init-from imitation/chain.zip --log-folder runs"]
+    assert rewritten["hyperparams"] == {"init_from": "imitation/chain.zip", "n_steps": 32}
+    assert (models / "group" / "seed_0.zip").read_bytes() == weights
+    assert json.loads((models / "group" / "notes.json").read_text())["source"].startswith("/work/")
+    assert rewrite_cards(models) == []  # nothing absolute is left to rewrite
 
 
 def test_runs_table_lists_each_runs_overrides_and_evaluation(tmp_path):

@@ -17,6 +17,13 @@ takes every run directory given (or every ``seed_*/`` run of a sweep directory) 
 card ``group.json`` (:data:`GROUP_CARD`), which ``python -m mdc_training.report`` discovers.
 Each seed's card adds a ``seed_group`` entry: the group's name, this model's seed, its own
 final evaluation (the last ``eval.csv`` row) and the mean, min and max of every seed's.
+
+No card names a folder of the machine that trained: every path in it (``source``, the paths in the
+command lines and hyperparameters, e.g. ``--log-folder`` and ``--init-from``) is written relative to the
+folder the training command ran in, taken as the parent of the run's log folder (``--log-folder``,
+``runs`` by default, so from a checkout's root the paths are relative to the checkout).
+``python -m mdc_training.ship --relative-paths models`` rewrites the cards of an older ship that
+recorded absolute paths; it touches the ``.json`` cards only, never the weights.
 """
 
 from __future__ import annotations
@@ -25,6 +32,9 @@ import argparse
 import csv
 import json
 import math
+import os
+import re
+import shlex
 import shutil
 import zipfile
 from collections.abc import Sequence
@@ -40,6 +50,8 @@ __all__ = [
     "main",
     "model_card",
     "policy_env_kwargs",
+    "relative_card",
+    "rewrite_cards",
     "ship",
     "ship_group",
 ]
@@ -90,6 +102,97 @@ def _last_eval_row(run_dir: Path) -> dict[str, Any] | None:
         return None
     values = {k: float(v) if v not in ("", "None") else math.nan for k, v in rows[-1].items()}
     return {k: (None if math.isnan(v) else v) for k, v in values.items()}
+
+
+def working_folder(run_dir: Path) -> Path:
+    """The folder the training command of ``run_dir`` ran in: the parent of its log folder.
+
+    A run is ``<log folder>/<algo>/<scenario>_<n>`` (:func:`mdc_training.train.new_run_dir`), a seed of a
+    sweep ``<log folder>/<algo>/<scenario>_<n>/seed_<s>``.
+    """
+    run_dir = Path(os.path.abspath(run_dir))
+    log_folder = run_dir.parents[2] if re.fullmatch(r"seed_\d+", run_dir.name) else run_dir.parents[1]
+    return log_folder.parent
+
+
+def _relative(path: str, base: Path) -> str:
+    """``path`` relative to ``base`` if it is absolute (``..`` where it lies outside ``base``), else as it is."""
+    return os.path.relpath(path, base) if os.path.isabs(path) else path
+
+
+def _relative_word(word: str, base: Path) -> str:
+    """A command-line word with its path made relative: ``/a/b``, ``--flag=/a/b`` or ``key=/a/b``."""
+    key, sep, value = word.rpartition("=")
+    if sep and os.path.isabs(value):
+        return f"{key}={_relative(value, base)}"
+    return _relative(word, base)
+
+
+def _relative_command(command: str, base: Path) -> str:
+    return shlex.join(_relative_word(word, base) for word in shlex.split(command))
+
+
+def _relative_values(value: Any, base: Path) -> Any:
+    """Hyperparameters (nested dicts and lists) with every absolute path string made relative to ``base``."""
+    if isinstance(value, dict):
+        return {k: _relative_values(v, base) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_relative_values(v, base) for v in value]
+    if isinstance(value, str) and os.path.isabs(value):
+        return _relative(value, base)
+    return value
+
+
+def relative_card(card: dict[str, Any], base: Path) -> dict[str, Any]:
+    """``card`` (a model's or a group's) with its paths relative to ``base``, the training command's folder."""
+    out = dict(card)
+    if isinstance(out.get("source"), str):
+        out["source"] = _relative(out["source"], base)
+    if isinstance(out.get("commands"), list):
+        out["commands"] = [_relative_command(c, base) for c in out["commands"]]
+    elif isinstance(out.get("commands"), dict):  # a group's: commands per seed
+        out["commands"] = {k: [_relative_command(c, base) for c in v] for k, v in out["commands"].items()}
+    if isinstance(out.get("models"), list):
+        out["models"] = [relative_card(entry, base) for entry in out["models"]]
+    if "hyperparams" in out:
+        out["hyperparams"] = _relative_values(out["hyperparams"], base)
+    return out
+
+
+def _recorded_base(card: dict[str, Any]) -> Path | None:
+    """The training command's folder of a card that recorded absolute paths: from its ``source`` (its own or
+    its first model's), else from an absolute ``--log-folder`` in its commands; None if it records none."""
+    source = card.get("source")
+    if source is None and card.get("models"):
+        source = card["models"][0].get("source")
+    if isinstance(source, str) and os.path.isabs(source):
+        return working_folder(Path(source).parent)
+    commands = card.get("commands") or []
+    for command in commands if isinstance(commands, list) else [c for cs in commands.values() for c in cs]:
+        words = shlex.split(command)
+        for flag, value in zip(words, words[1:], strict=False):
+            if flag == "--log-folder" and os.path.isabs(value):
+                return Path(value).parent
+    return None
+
+
+def rewrite_cards(folder: Path) -> list[Path]:
+    """Rewrite every model card under ``folder`` that records absolute paths (see :func:`relative_card`).
+
+    Cards are the ``.json`` files beside a model (``<name>.zip`` or an RLlib checkpoint folder ``<name>/``)
+    and groups' ``group.json``; nothing else is opened for writing. Returns the cards rewritten.
+    """
+    rewritten = []
+    for path in sorted(folder.rglob("*.json")):
+        if not (path.name == GROUP_CARD or path.with_suffix(".zip").is_file() or path.with_suffix("").is_dir()):
+            continue  # not a card (e.g. the files inside an RLlib checkpoint)
+        card = json.loads(path.read_text())
+        base = _recorded_base(card)
+        if base is None:
+            continue
+        path.write_text(json.dumps(relative_card(card, base), indent=2) + "\n")
+        rewritten.append(path)
+    return rewritten
 
 
 def policy_env_kwargs(config: dict[str, Any]) -> dict[str, Any]:
@@ -158,6 +261,7 @@ def ship(run_dir: Path, destination: Path, which: str = "final") -> tuple[Path, 
         model_zip = destination.with_suffix(".zip")
         copy_model(source, model_zip)
     card = {"model": model_zip.name, "source": str(source), **model_card(run_dir, source)}
+    card = relative_card(card, working_folder(run_dir))
     card_path = destination.with_suffix(".json")
     card_path.write_text(json.dumps(card, indent=2) + "\n")
     return model_zip, card_path
@@ -217,7 +321,8 @@ def ship_group(sources: Sequence[Path], destination: Path, which: str = "final")
         if not source.exists():
             raise SystemExit(f"mdc_training.ship: no {source}")
         card = model_card(run_dir, source)
-        shipped.append((run_dir, {"model": f"seed_{card['seed']}.zip", "source": str(source), **card}))
+        card = {"model": f"seed_{card['seed']}.zip", "source": str(source), **card}
+        shipped.append((run_dir, relative_card(card, working_folder(run_dir))))
     shipped.sort(key=lambda item: item[1]["seed"])  # seed order, not the folders' (seed_10 before seed_2)
     runs = [run_dir for run_dir, _ in shipped]
     cards = [card for _, card in shipped]
@@ -254,7 +359,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--which", choices=("final", "best"), default="final")
     parser.add_argument("--group", action="store_true", help="ship a seed group into the folder DESTINATION")
+    parser.add_argument(
+        "--relative-paths",
+        action="store_true",
+        help="rewrite the cards under the folder given (e.g. models) that record absolute paths; the weights stay",
+    )
     args = parser.parse_args(argv)
+    if args.relative_paths:
+        if len(args.paths) != 1 or args.group:
+            parser.error("--relative-paths takes one folder of models and nothing else")
+        for path in rewrite_cards(args.paths[0]):
+            print(path)
+        return 0
     if len(args.paths) < 2 or (not args.group and len(args.paths) != 2):
         parser.error(
             "give RUN_DIR DESTINATION (or, with --group, one or more run or sweep directories, then DESTINATION)"
