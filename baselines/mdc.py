@@ -81,7 +81,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import gymnasium
 import numpy as np
 
 from mdc_baselines.chain import ChainConfig, Constraint, chain_rates, own_constraint, relay_constraints
@@ -89,6 +88,7 @@ from mdc_baselines.module_frames import closest_axis_point, relay_request, repel
 from mdc_env.comms import split_ages
 from mdc_env.env import OBS, OBS_DIM
 from mdc_env.messages import NEIGHBOUR, NEIGHBOUR_DIM
+from mdc_env.notices import warn
 
 __all__ = [
     "AVOIDANCE_MODES",
@@ -385,7 +385,7 @@ class MDCController:
         cfg = self.config
         relays_itself = cfg.broadcast or (cfg.avoidance == "chain" and not getattr(env, "neighbour_hops", 0))
         if relays_itself and getattr(env, "comms", None) is not None:
-            gymnasium.logger.warn(
+            warn(
                 "MDC relays its own avoidance messages instantly, past the env's comms model; give the env "
                 "neighbour_hops=k (with avoidance='chain') for the constraints to travel over its links"
             )

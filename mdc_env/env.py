@@ -3,13 +3,13 @@ observations and reward that every other view (AEC, Gymnasium) reuses."""
 
 from __future__ import annotations
 
+import difflib
 import math
 import numbers
 from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
-import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
@@ -22,6 +22,7 @@ from mdc_env.comms import observation_space as comms_observation_space
 from mdc_env.core import DEFAULT_REWARD_WEIGHTS, OBS, OBS_DIM, OBSERVATION_FIELDS, ArmConstants, BatchObstacles
 from mdc_env.infos import REWARD_KEYS
 from mdc_env.kinematics import forward_kinematics
+from mdc_env.notices import warn
 from mdc_env.obstacles import Obstacle, link_obstacle_geometry, obstacle_arrays
 from mdc_env.scenarios import (
     Episode,
@@ -55,6 +56,23 @@ class EnvStateError(ValueError, RuntimeError):
 # vectorized env) and are re-exported here.
 
 _OPTION_KEYS = ("joint_angles", "goal", "obstacles", "failures")
+
+
+def _warn_misspelt_options(options: Mapping[str, Any]) -> None:
+    """Warn about reset options that look like a misspelt known one (``gaol``, ``joint_angle``).
+
+    Other keys are ignored without a word, as Gymnasium's envs ignore options they do not read: they
+    belong to whoever passed them (a wrapper, or PettingZoo's ``api_test``, which resets with
+    ``options={"options": 1}`` only to check that the argument exists), and nothing about them is
+    for the user to fix.
+    """
+    guesses = {key: difflib.get_close_matches(key, _OPTION_KEYS, n=1) for key in options if isinstance(key, str)}
+    misspelt = {key: match[0] for key, match in guesses.items() if match and key not in _OPTION_KEYS}
+    if misspelt:
+        meant = ", ".join(f"{key!r} (did you mean {known!r}?)" for key, known in sorted(misspelt.items()))
+        warn(f"reset options {meant} are ignored; known options are {_OPTION_KEYS}", stacklevel=4)
+
+
 #: The avoidance reward terms while all their weights are 0 (they are then not computed).
 _NO_AVOIDANCE = [0.0] * len(core.AVOIDANCE_TERMS)
 #: Every reward term at reset (no step yet).
@@ -429,7 +447,7 @@ class ModularArmEnv(ParallelEnv):
         weak = [i for i, m in enumerate(arm.modules) if m.max_torque < need[i]]
         if weak:
             i = weak[0]
-            gymnasium.logger.warn(
+            warn(
                 f"module {i}'s max_torque {arm.modules[i].max_torque:.0f} N·m is below the {need[i]:.0f} N·m needed to "
                 f"hold this arm outstretched against gravity ({len(weak)} module(s) affected): it will sag and "
                 "miss its commanded motion; raise ModuleSpec.max_torque"
@@ -553,9 +571,7 @@ class ModularArmEnv(ParallelEnv):
             return episode
         if not isinstance(options, Mapping):
             raise TypeError(f"options must be a dict or None, got {options!r}")
-        unknown = sorted(set(options) - set(_OPTION_KEYS))
-        if unknown:
-            gymnasium.logger.warn(f"reset options {unknown} are ignored; known options are {_OPTION_KEYS}")
+        _warn_misspelt_options(options)
         changes: dict[str, Any] = {}
         if options.get("joint_angles") is not None:
             changes["joint_angles"] = validate_joint_angles(options["joint_angles"], self._arm)
@@ -746,7 +762,7 @@ class ModularArmEnv(ParallelEnv):
     # -- rendering and lifecycle -------------------------------------------------------
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
-            gymnasium.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array' or 'human'")
+            warn("render() called with render_mode=None; pass render_mode='rgb_array' or 'human'")
             return None
         if self._closed:
             raise EnvStateError("the env is closed; make a new one")

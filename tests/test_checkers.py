@@ -17,7 +17,7 @@ def _checkers_block() -> str:
     return match.group(1)
 
 
-def test_the_readme_checkers_pass_without_a_display_and_warn_about_no_infinite_bound(tmp_path):
+def test_the_readme_checkers_pass_without_a_display_and_without_a_warning(tmp_path):
     environment = {key: value for key, value in os.environ.items() if key not in ("DISPLAY", "WAYLAND_DISPLAY")}
     result = subprocess.run(
         [sys.executable, "-W", "always", "-c", _checkers_block()],
@@ -30,4 +30,5 @@ def test_the_readme_checkers_pass_without_a_display_and_warn_about_no_infinite_b
     assert result.returncode == 0, result.stderr[-3000:]
     assert "Passed API test" in result.stdout  # both PettingZoo API tests ran to their end
     output = result.stdout + result.stderr
-    assert "infinity" not in output, [line for line in output.splitlines() if "infinity" in line]
+    # Not one warning, from the checkers or the env: none of them would be the user's to act on.
+    assert "warn" not in output.lower(), [line for line in output.splitlines() if "warn" in line.lower()]

@@ -146,9 +146,14 @@ def test_options_must_be_a_dict(make_env):
         make_env().reset(seed=0, options=[1, 2])
 
 
-def test_unknown_options_warn(make_env):
-    with pytest.warns(UserWarning, match="ignored"):
+def test_a_misspelt_option_warns_naming_the_known_one(make_env):
+    with pytest.warns(UserWarning, match="'gaol' \\(did you mean 'goal'\\?\\) are ignored"):
         make_env().reset(seed=0, options={"gaol": [0, 0, 0]})
+
+
+def test_pettingzoos_probe_option_and_other_foreign_keys_are_ignored_without_a_warning(make_env, recwarn):
+    make_env().reset(seed=0, options={"options": 1, "wrapper_flag": True})  # api_test's probe, a wrapper's key
+    assert [str(w.message) for w in recwarn.list] == []
 
 
 @pytest.mark.parametrize("seed", [-1, 1.5, "0"])

@@ -180,7 +180,6 @@ def test_failed_module_holds_still_on_the_kinematic_backend(make_env):
             before = angles.copy()
 
 
-@pytest.mark.filterwarnings("ignore:.*reset options.*are ignored")
 def test_kinematic_env_passes_the_pettingzoo_parallel_api_test():
     parallel_api_test(mdc_env.parallel_env(scenario="random_obstacles", backend="kinematic", max_cycles=30), 60)
 
