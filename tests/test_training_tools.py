@@ -115,9 +115,47 @@ def test_resume_evaluates_at_its_start_unless_eval_csv_has_that_row(tmp_path):
     assert _eval_timesteps(run) == [768.0, 384.0, 768.0, 1152.0]
 
 
-def test_a_total_that_is_not_whole_rollouts_is_announced(tmp_path, capsys):
+def test_a_total_that_is_not_whole_rollouts_is_announced_as_where_training_ends(tmp_path, capsys):
     _run(tmp_path, "--timesteps", "400")
-    assert "400 timesteps is not a whole number of rollouts of 384; training stops at 768" in capsys.readouterr().out
+    assert "mdc-train: training to 768 timesteps, the first whole rollout of 384 past 400" in capsys.readouterr().out
+
+
+def test_a_total_of_whole_rollouts_is_not_announced(tmp_path, capsys):
+    _run(tmp_path, "--timesteps", str(2 * ROLLOUT))
+    assert "training to" not in capsys.readouterr().out
+
+
+def test_the_progress_bar_shows_where_training_ends_from_its_start(tmp_path, monkeypatch):
+    from mdc_training.callbacks import TqdmProgressCallback
+
+    totals: list[int] = []
+    start = TqdmProgressCallback._on_training_start
+    end = TqdmProgressCallback._on_training_end
+
+    def record_start(self):
+        start(self)
+        totals.append(self.bar.total)
+
+    def record_end(self):
+        totals.append(self.bar.total)
+        end(self)
+
+    monkeypatch.setattr(TqdmProgressCallback, "_on_training_start", record_start)
+    monkeypatch.setattr(TqdmProgressCallback, "_on_training_end", record_end)
+    argv = ["--log-folder", str(tmp_path), *TINY, "--timesteps", "400"]  # with the bar
+    assert train_mod.main([*argv, "--env-kwargs", *ENV_KWARGS, "--params", *PARAMS]) == 0
+    assert totals == [768, 768]
+
+
+def test_the_bar_labels_training_episodes_and_the_eval_line_its_evaluation_episodes():
+    from mdc_training.evaluation import Summary, eval_line, training_postfix
+
+    assert training_postfix(1.234, 1.0) == {"train_return": "1.23", "train_success": "1.00"}
+    assert training_postfix(1.0, None) == {"train_return": "1.00"}
+    learned = Summary(50, 0.76, 2.0, 0.01, 0.0, 1.0, 0.7, 0.1, 0.1, 0.05)
+    assert eval_line(1000, learned, None).startswith(
+        "eval @ 1000 (50 evaluation episodes, deterministic): success 0.76"
+    )
 
 
 # -- curricula --------------------------------------------------------------------------------------

@@ -19,9 +19,11 @@ from mdc_training.evaluation import (
     Summary,
     append_eval_row,
     best_model_score,
+    eval_line,
     eval_row_score,
     mdc_actor,
     summarize,
+    training_postfix,
 )
 
 __all__ = ["ComparisonEvalCallback", "RewardTermsCallback", "TqdmProgressCallback"]
@@ -30,8 +32,10 @@ __all__ = ["ComparisonEvalCallback", "RewardTermsCallback", "TqdmProgressCallbac
 class TqdmProgressCallback(BaseCallback):
     """A progress bar over timesteps (module-samples for the shared env) using tqdm.
 
-    SB3's own ``progress_bar=True`` needs ``rich``, which is not a dependency.
-    The postfix shows the rolling mean episode return and success rate.
+    SB3's own ``progress_bar=True`` needs ``rich``, which is not a dependency. The postfix shows the
+    training episodes' rolling mean return and success rate (``train_*``: not the evaluation's).
+    ``total_timesteps`` is where training stops (whole rollouts: :func:`mdc_training.train.training_end`),
+    so the bar's total is right from the start.
     """
 
     def __init__(self, total_timesteps: int, verbose: int = 0) -> None:
@@ -45,15 +49,14 @@ class TqdmProgressCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         assert self.bar is not None
-        # The last rollout may overshoot the requested total by up to one vector step per slot.
+        # Only a curriculum stage with another rollout size can still carry training past the total.
         self.bar.total = max(self.bar.total, self.model.num_timesteps)
         self.bar.update(self.model.num_timesteps - self.bar.n)
         now = time.monotonic()
         if now - self._last_postfix > 2.0 and self.model.ep_info_buffer:
             self._last_postfix = now
-            postfix = {"ep_rew": f"{np.mean([e['r'] for e in self.model.ep_info_buffer]):.2f}"}
-            if self.model.ep_success_buffer:
-                postfix["success"] = f"{np.mean(self.model.ep_success_buffer):.2f}"
+            success = np.mean(self.model.ep_success_buffer) if self.model.ep_success_buffer else None
+            postfix = training_postfix(float(np.mean([e["r"] for e in self.model.ep_info_buffer])), success)
             self.bar.set_postfix(postfix, refresh=False)
         return True
 
@@ -221,13 +224,7 @@ class ComparisonEvalCallback(BaseCallback):
         self.history.append(row)
         self._write(row, learned)
         if self.verbose:
-            line = f"eval @ {self.num_timesteps}: success {learned.success_rate:.2f}"
-            line += f" (contact-free {learned.success_without_contact:.2f})"
-            line += f", median time {learned.median_time_to_goal:.2f} s"
-            if mdc is not None:
-                line += f" | MDC {mdc.success_rate:.2f} (contact-free {mdc.success_without_contact:.2f})"
-                line += f", {mdc.median_time_to_goal:.2f} s"
-            tqdm.write(line)
+            tqdm.write(eval_line(self.num_timesteps, learned, mdc))
         return row
 
     def _write(self, row: dict[str, float], learned: Summary) -> None:

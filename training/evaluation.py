@@ -26,8 +26,10 @@ __all__ = [
     "Summary",
     "append_eval_row",
     "best_model_score",
+    "eval_line",
     "eval_row_score",
     "mdc_actor",
+    "training_postfix",
     "run_gym_episodes",
     "run_module_episodes",
     "shared_actor",
@@ -153,6 +155,31 @@ def eval_row_score(row: Mapping[str, str]) -> tuple[float, float, float]:
 
 def _score(success_without_contact: float, success_rate: float, median_time: float) -> tuple[float, float, float]:
     return (success_without_contact, success_rate, -(math.inf if math.isnan(median_time) else median_time))
+
+
+def eval_line(timesteps: int, learned: Summary, mdc: Summary | None) -> str:
+    """The line both engines print after an evaluation: the deterministic policy on the evaluation episodes
+    (``eval_env_kwargs``: PyBullet by default), then MDC on the same ones. Labelled so, because the
+    progress bar's ``train_success`` counts other episodes (:func:`training_postfix`)."""
+    line = (
+        f"eval @ {timesteps} ({learned.episodes} evaluation episodes, deterministic): success "
+        f"{learned.success_rate:.2f} (contact-free {learned.success_without_contact:.2f}), "
+        f"median time {learned.median_time_to_goal:.2f} s"
+    )
+    if mdc is not None:
+        line += f" | MDC {mdc.success_rate:.2f} (contact-free {mdc.success_without_contact:.2f})"
+        line += f", {mdc.median_time_to_goal:.2f} s"
+    return line
+
+
+def training_postfix(episode_return: float, success_rate: float | None) -> dict[str, str]:
+    """The progress bar's postfix: the training episodes' mean return and success (the last 100 episodes of
+    the training envs, with the exploring policy, on the training backend), named ``train_*`` to keep them
+    apart from the evaluation's figures (:func:`eval_line`)."""
+    postfix = {"train_return": f"{episode_return:.2f}"}
+    if success_rate is not None and math.isfinite(success_rate):
+        postfix["train_success"] = f"{success_rate:.2f}"
+    return postfix
 
 
 def append_eval_row(path: Path, row: Mapping[str, float]) -> None:

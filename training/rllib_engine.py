@@ -738,7 +738,7 @@ class _Evaluation:
                     self.evaluated_at.add(int(float(row["timesteps"])))
 
     def evaluate(self, algo: Any, timesteps: int, writer: Any) -> dict[str, float]:
-        from mdc_training.evaluation import append_eval_row, best_model_score, run_module_episodes, summarize
+        from mdc_training.evaluation import append_eval_row, best_model_score, eval_line, run_module_episodes, summarize
 
         started = time.perf_counter()
         policy = live_policy(algo)
@@ -759,13 +759,7 @@ class _Evaluation:
         if score > self.best:
             self.best = score
             save_checkpoint(algo, self.run_dir / "best_model", timesteps)
-        line = f"eval @ {timesteps}: success {learned.success_rate:.2f} (contact-free {learned.success_without_contact:.2f})"
-        line += f", median time {learned.median_time_to_goal:.2f} s"
-        if self._mdc_summary is not None:
-            mdc = self._mdc_summary
-            line += f" | MDC {mdc.success_rate:.2f} (contact-free {mdc.success_without_contact:.2f})"
-            line += f", {mdc.median_time_to_goal:.2f} s"
-        print(line, flush=True)
+        print(eval_line(int(timesteps), learned, self._mdc_summary), flush=True)
         return row
 
     def close(self) -> None:
@@ -947,9 +941,10 @@ class _Progress:
         if self.bar is not None:
             self.bar.update(timesteps - self.bar.n)
             if math.isfinite(row["success_rate"]):
+                from mdc_training.evaluation import training_postfix
+
                 self.bar.set_postfix(
-                    {"ep_rew": f"{row.get('ep_rew_mean', math.nan):.2f}", "success": f"{row['success_rate']:.2f}"},
-                    refresh=False,
+                    training_postfix(row.get("ep_rew_mean", math.nan), row["success_rate"]), refresh=False
                 )
 
     def close(self) -> None:

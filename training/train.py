@@ -460,14 +460,20 @@ def _rollout_timesteps(model: BaseAlgorithm) -> int | None:
     return None
 
 
-def _announce_rounding(model: BaseAlgorithm, total: int) -> None:
-    """Say so when ``total`` is not reached in whole rollouts (training stops at the first rollout past it)."""
+def training_end(model: BaseAlgorithm, total: int) -> int:
+    """The timestep at which ``learn`` stops for ``total``: SB3 collects whole rollouts, so the first one past it."""
     chunk = _rollout_timesteps(model)
     remaining = total - model.num_timesteps
-    if chunk is None or remaining <= 0 or remaining % chunk == 0:
-        return
-    actual = model.num_timesteps + math.ceil(remaining / chunk) * chunk
-    print(f"mdc-train: {total} timesteps is not a whole number of rollouts of {chunk}; training stops at {actual}")
+    if chunk is None or remaining <= 0:
+        return max(total, model.num_timesteps)
+    return model.num_timesteps + math.ceil(remaining / chunk) * chunk
+
+
+def _announce_rounding(model: BaseAlgorithm, total: int, end: int) -> None:
+    """One line of information (nothing is wrong) when training will end past ``total``, at ``end``."""
+    chunk = _rollout_timesteps(model)
+    if chunk is not None and end > total:
+        print(f"mdc-train: training to {end} timesteps, the first whole rollout of {chunk} past {total}")
 
 
 # -- evaluation ---------------------------------------------------------------------------------
@@ -615,13 +621,14 @@ def train(
         # A resumed or warm-started run is evaluated where it starts, so eval.csv shows that point.
         warm_start = checkpoint is None and bool(params.get("init_from"))
         resumed_unevaluated = checkpoint is not None and not _has_eval_row(run_dir, model.num_timesteps)
-        callbacks = _callbacks(run_dir, params, venv, evaluators, total, progress, warm_start or resumed_unevaluated)
+        end = training_end(model, total)
+        callbacks = _callbacks(run_dir, params, venv, evaluators, end, progress, warm_start or resumed_unevaluated)
         if stages:
             builder = _stage_builder(env, scenario, algo, params, stages)
             callbacks.append(
                 curriculum.CurriculumCallback(stages, stage, builder, seed, run_dir / curriculum.CURRICULUM_CSV)
             )
-        _announce_rounding(model, total)
+        _announce_rounding(model, total, end)
         remaining = max(total - model.num_timesteps, 0)
         start_steps = model.num_timesteps
         started = time.perf_counter()
@@ -747,16 +754,18 @@ def _summary(
 #: Where options without a value of their own take it from.
 _FROM_YAML = "default: the hyperparameter file's blocks"
 
-DESCRIPTION = """Train a policy for the modular arm with stable-baselines3 and record the run in
-<log-folder>/<algo>[_<env>]/<scenario>_<n>/ (config, command, TensorBoard, checkpoints,
-evaluations against MDC, models, summary). Hyperparameters: the default block of the YAML
-file, then the scenario's block, then --params and the options below. See docs/training.md."""
+DESCRIPTION = """Train a policy for the modular arm, with stable-baselines3 on this machine (--engine sb3, the
+default) or Ray RLlib on a local Ray or a cluster (--engine rllib), and record the run in
+<log-folder>/<algo>[_<env>]/<scenario>_<n>/ (ppo_rllib/<scenario>_<n>/ for rllib: config, command,
+TensorBoard, checkpoints, evaluations against MDC, models, summary). Hyperparameters: the default block
+of the YAML file, then the scenario's block, then --params and the options below. See docs/training.md."""
 
 EPILOG = """examples:
   mdc-train --algo ppo --scenario random_reach --timesteps 2e6 --seed 0
   mdc-train --algo sac --env goal --scenario random_reach
   mdc-train --resume runs/ppo/random_reach_1 --timesteps 4e6     # continue to 4M in total
-  mdc-train --seeds 0-4 --jobs 2                                 # one run per seed"""
+  mdc-train --seeds 0-4 --jobs 2                                 # one run per seed
+  mdc-train --engine rllib --address HEAD_IP:6379 --workers 24   # RLlib on a Ray cluster"""
 
 
 def build_parser() -> argparse.ArgumentParser:
