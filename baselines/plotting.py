@@ -166,17 +166,21 @@ def _equal_axes(ax, limits: np.ndarray) -> None:
 def _draw_angles(axes: Sequence, traj: Trajectory) -> None:
     degrees = np.degrees(traj.angles)
     firing = _firing(traj)
+    banded = firing is not None and bool(firing.any())
     for column, (ax, name) in enumerate(zip(axes, ("θx", "θy"), strict=False)):
         for i in range(degrees.shape[1]):
             (line,) = ax.plot(traj.times, degrees[:, i, column], label=f"module {i + 1}")
-            if firing is not None and firing[:, i].any():
+            if banded and firing[:, i].any():
                 # A wide pale band under the curve while the module's sensor fires (fig. 6's hindered motions).
                 marked = np.where(firing[:, i], degrees[:, i, column], np.nan)
                 ax.plot(traj.times, marked, color=line.get_color(), linewidth=6, alpha=0.3, solid_capstyle="butt")
         ax.set_ylabel(f"{name} (deg)")
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time (s)" if firing is None else "time (s); wide pale band: the module's sensor fires")
-    axes[0].legend(fontsize=7, ncol=3)
+    # The key to the bands only where there are bands.
+    axes[-1].set_xlabel("time (s); wide pale band: the module's sensor fires" if banded else "time (s)")
+    # Above the axes, one row: inside them it covers a curve (module 1's θx ends low, others high).
+    columns = min(degrees.shape[1], 8)
+    axes[0].legend(fontsize=7, ncol=columns, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
 
 
 def _firing(traj: Trajectory) -> np.ndarray | None:

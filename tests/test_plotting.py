@@ -108,3 +108,25 @@ def test_scene_limits_are_cubes_around_arm_goal_and_obstacles():
     spans = limits[:, 1] - limits[:, 0]
     np.testing.assert_allclose(spans, spans[0])
     assert limits[0, 0] <= -210.0  # the bar at x = -200 mm, radius 10 mm
+
+
+def _summary_figure(traj, tmp_path, monkeypatch):
+    figures = []
+    monkeypatch.setattr(plotting, "_save", lambda fig, path: figures.append(fig) or path)
+    plotting.plot_summary(traj, tmp_path / "s.png")
+    return figures[0]
+
+
+@pytest.mark.parametrize("firing_module", [None, 2])
+def test_the_angles_time_axis_explains_the_bands_only_when_a_sensor_fired(tmp_path, monkeypatch, firing_module):
+    figure = _summary_figure(_trajectory(firing_module=firing_module), tmp_path, monkeypatch)
+    theta_y = next(ax for ax in figure.axes if ax.get_ylabel() == "θy (deg)")
+    assert ("pale band" in theta_y.get_xlabel()) == (firing_module is not None)
+
+
+def test_the_module_legend_sits_above_the_angle_curves_not_on_them(tmp_path, monkeypatch):
+    figure = _summary_figure(_trajectory(), tmp_path, monkeypatch)
+    theta_x = next(ax for ax in figure.axes if ax.get_ylabel() == "θx (deg)")
+    figure.canvas.draw()
+    legend = theta_x.get_legend().get_window_extent()
+    assert legend.y0 >= theta_x.get_window_extent().y1 - 1  # pixels: wholly above the axes
