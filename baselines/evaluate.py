@@ -1063,23 +1063,53 @@ def _changed_episodes(
     episodes from the same seeds, and those were never verified. ``None`` when the
     fingerprint function (``mdc_baselines.solvable``) is not available.
     """
+    drawn = episode_fingerprints(scenario, env_kwargs, [seed for seed in seeds if seed in fingerprints])
+    if drawn is None:
+        return None
+    return [seed for seed, fingerprint in drawn if fingerprint != fingerprints[seed]]
+
+
+def episode_fingerprints(
+    scenario: str, env_kwargs: Mapping[str, Any], seeds: Sequence[int]
+) -> Iterator[tuple[int, str]] | None:
+    """``(seed, fingerprint)`` of the episode (start pose, goal, obstacles) each seed draws, lazily; ``None``
+    when the fingerprint function (``mdc_baselines.solvable``) is not available."""
     try:
         from mdc_baselines.solvable import episode_fingerprint
     except ImportError:
         return None
-    # Sampling does not depend on the physics: a kinematic env draws the same episodes, cheaply.
-    kwargs = {k: v for k, v in env_kwargs.items() if k != "render_mode"}
-    probe = make_env(scenario, {**kwargs, "backend": "kinematic"})
-    try:
-        changed = []
-        for seed in seeds:
-            if seed in fingerprints:
+
+    def draw() -> Iterator[tuple[int, str]]:
+        # Sampling does not depend on the physics: a kinematic env draws the same episodes, cheaply.
+        kwargs = {k: v for k, v in env_kwargs.items() if k != "render_mode"}
+        probe = make_env(scenario, {**kwargs, "backend": "kinematic"})
+        try:
+            for seed in seeds:
                 probe.reset(seed=seed)
-                if episode_fingerprint(probe.episode) != fingerprints[seed]:
-                    changed.append(seed)
-        return changed
-    finally:
-        probe.close()
+                yield seed, episode_fingerprint(probe.episode)
+        finally:
+            probe.close()
+
+    return draw()
+
+
+def same_episode_note(scenario: str, env_kwargs: Mapping[str, Any], seeds: Sequence[int]) -> str | None:
+    """A note when every seed of a run draws one and the same episode (the paper's scenarios are fixed): a
+    deterministic policy then repeats it, and the episodes' figures are alike. None otherwise."""
+    drawn = episode_fingerprints(scenario, env_kwargs, seeds) if len(seeds) > 1 else None
+    if drawn is None:
+        return None
+    first = None
+    for _, fingerprint in drawn:
+        first = fingerprint if first is None else first
+        if fingerprint != first:
+            drawn.close()
+            return None
+    return (
+        f"note: {scenario} draws the same episode (start pose, goal, obstacles) for every seed, so a "
+        f"deterministic policy runs it {len(seeds)} times alike; random_reach, random_obstacles and "
+        "blocking_bars draw a new one per seed"
+    )
 
 
 def _check_seeds_file_episodes(
@@ -1268,6 +1298,9 @@ def evaluate_command(argv: Sequence[str] | None = None, out: Callable[[str], Non
     meta = _meta(argv, args, label, seeds, env, env_kwargs)
     if args.seeds_file is not None:
         meta["seeds_file_episodes_checked"] = checked
+    note = same_episode_note(args.scenario, env_kwargs, seeds)
+    if note is not None:
+        out(note)
     results = _run(args, env, policy, label, seeds, meta)
     if len(results) <= 10:
         for result in results:

@@ -716,3 +716,32 @@ def test_a_single_run_in_the_repository_root_leaves_no_untracked_picture(tmp_pat
     for name in written:  # the same names written in the root are ignored there
         assert _git("check-ignore", "-q", name).returncode == 0
         assert _git("check-ignore", "-q", f"docs/{name}").returncode == 1  # pictures elsewhere stay tracked
+
+
+@pytest.mark.parametrize(("scenario", "noted"), [("paper_reach", True), ("random_reach", False)])
+def test_a_run_whose_seeds_all_draw_one_episode_says_so_before_its_episodes(scenario, noted):
+    lines: list[str] = []
+    args = [
+        "--policy",
+        "zero",
+        "--scenario",
+        scenario,
+        "--episodes",
+        "2",
+        "--max-cycles",
+        "2",
+        "--backend",
+        "kinematic",
+    ]
+    evaluate_command([*args, "--no-picture"], out=lines.append)
+    notes = [line for line in lines if line.startswith("note: ")]
+    assert notes == (
+        [
+            f"note: {scenario} draws the same episode (start pose, goal, obstacles) for every seed, so a "
+            "deterministic policy runs it 2 times alike; random_reach, random_obstacles and blocking_bars "
+            "draw a new one per seed"
+        ]
+        if noted
+        else []
+    )
+    assert not noted or lines.index(notes[0]) < next(i for i, line in enumerate(lines) if "(seed 0)" in line)
