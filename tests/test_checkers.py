@@ -1,4 +1,4 @@
-"""The README's headless run of PettingZoo's and Gymnasium's checkers, as a user would run it: no display."""
+"""docs/environment.md's headless run of PettingZoo's and Gymnasium's checkers, as a user would run it: no display."""
 
 from __future__ import annotations
 
@@ -8,16 +8,16 @@ import subprocess
 import sys
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ENVIRONMENT_DOC = Path(__file__).resolve().parents[1] / "docs" / "environment.md"
 
 
 def _checkers_block() -> str:
-    match = re.search(r"<!-- checkers -->\n```python\n(.*?)```", README.read_text(), re.DOTALL)
-    assert match, "README.md has no checkers block"
+    match = re.search(r"<!-- checkers -->\n```python\n(.*?)```", ENVIRONMENT_DOC.read_text(), re.DOTALL)
+    assert match, "docs/environment.md has no checkers block"
     return match.group(1)
 
 
-def test_the_readme_checkers_pass_without_a_display_and_without_a_warning(tmp_path):
+def test_the_documented_checkers_pass_without_a_display_and_without_a_warning(tmp_path):
     environment = {key: value for key, value in os.environ.items() if key not in ("DISPLAY", "WAYLAND_DISPLAY")}
     result = subprocess.run(
         [sys.executable, "-W", "always", "-c", _checkers_block()],

@@ -123,8 +123,10 @@ def _limit_excess(make_env, modules, steps: int = 60) -> tuple[float, float]:
 
 def test_long_heavy_arm_needs_the_documented_torque_to_keep_its_limits(make_env):
     heavy = (SIMULATION_MODULE.with_changes(length=0.4, mass=1.05),) * 16
-    # The default 200 N·m cannot switch a 6.4 m, 17 kg arm's velocity within one physics step: it overshoots.
-    q_excess, v_excess = _limit_excess(make_env, heavy)
+    # The default 200 N·m cannot switch a 6.4 m, 17 kg arm's velocity within one physics step: it overshoots,
+    # as the env warns when it is made.
+    with pytest.warns(UserWarning, match="max_torque 200 N·m is below the 527 N·m needed"):
+        q_excess, v_excess = _limit_excess(make_env, heavy)
     assert v_excess > 0.05
     need = soak.required_torque(heavy)
     strong = tuple(m.with_changes(max_torque=float(soak.TORQUE_MARGIN * t)) for m, t in zip(heavy, need, strict=True))
