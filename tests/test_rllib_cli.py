@@ -114,3 +114,16 @@ def test_a_refused_authentication_is_one_line_with_its_fix(mode, source, fix):
 
     line = ClientAuth(mode, source).failure(ADDRESS)
     assert "\n" not in line and "refused this client's authentication" in line and fix in line
+
+
+def test_rays_note_on_env_runner_restarts_is_dropped_and_the_rest_of_stderr_passes_in_order(capfd):
+    import os
+
+    from mdc_training.rllib_engine import _ray_notes_dropped
+
+    note = "[E core_worker.cc:2465] Actor 'MultiAgentEnvRunner' has constructor arguments in the object store and max_restarts > 0.\n"
+    with _ray_notes_dropped():
+        os.write(2, b"a C library's error\n")
+        os.write(2, note.encode())
+        os.write(2, b"another line\n")
+    assert capfd.readouterr().err == "a C library's error\nanother line\n"

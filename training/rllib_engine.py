@@ -119,6 +119,11 @@ AUTH_MODE_VAR = "RAY_AUTH_MODE"
 TOKEN_VAR = "RAY_AUTH_TOKEN"
 TOKEN_PATH_VAR = "RAY_AUTH_TOKEN_PATH"
 DEFAULT_TOKEN_FILE = "~/.ray/auth_token"
+#: Ray's core logs this (as an error) whenever RLlib starts its env runners: RLlib puts its config in the
+#: object store and lets env runners restart, and Ray notes that a restart would fail if that object were
+#: lost (ray-project/ray#53727). The driver holds it for the whole run, so nothing is wrong and nothing is
+#: the user's to do; the line is dropped.
+RAY_NOTES_DROPPED = ("has constructor arguments in the object store and max_restarts > 0",)
 #: What Ray's core logs when a cluster refuses a client's token (or its lack of one).
 AUTH_FAILURE_MARKERS = ("InvalidAuthToken", "Unauthenticated")
 #: Entries ``features: error`` appends to a module's observation (``mdc_training.features.ERROR_FEATURE_DIM``).
@@ -550,6 +555,20 @@ def _stderr_captured() -> Iterator[tuple[int, Path]]:
             os.close(original)
 
 
+@contextlib.contextmanager
+def _ray_notes_dropped() -> Iterator[None]:
+    """Everything written to stderr inside the block (Python's and C libraries'), passed on when it ends,
+    without the lines of :data:`RAY_NOTES_DROPPED`."""
+    with _stderr_captured() as (original, captured):
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            lines = captured.read_text(errors="replace").splitlines(keepends=True)
+            kept = [line for line in lines if not any(note in line for note in RAY_NOTES_DROPPED)]
+            os.write(original, "".join(kept).encode())
+
+
 def local_num_cpus(params: Mapping[str, Any]) -> int:
     """CPUs of the embedded Ray: ``ray_num_cpus``, else what the env runners reserve (at least 1)."""
     if params.get("ray_num_cpus") is not None:
@@ -974,7 +993,8 @@ def train(
     with ray_session(address, local_num_cpus(params)):
         register_env()
         # New episodes after resuming, still a function of the seed (as the SB3 engine does).
-        algo = build_config(scenario, params, seed + start).build_algo()
+        with _ray_notes_dropped():
+            algo = build_config(scenario, params, seed + start).build_algo()
         evaluation = _Evaluation(run_dir, scenario, params)
         logger = _Progress(run_dir, session, start, total, progress)
         try:
