@@ -345,9 +345,11 @@ def set_log_std(algo: Any, value: float) -> None:
 
 # -- Ray ------------------------------------------------------------------------------------------
 def quiet_rllib() -> None:
-    """RLlib's log notes on its new API stack and its own deprecations (e.g. ``RLModule(config=…)``, which
-    RLlib itself calls when loading a checkpoint) are not about the user's run: errors only."""
-    logging.getLogger("ray.rllib").setLevel(logging.ERROR)
+    """RLlib's log notes on its new API stack and Ray's deprecation notes (e.g. ``RLModule(config=…)``, which
+    RLlib itself calls when loading a checkpoint; logged by ``ray._common.deprecation``) are not about the
+    user's run and nothing the user can change: errors only. The Ray version is pinned (the rllib extra)."""
+    for name in ("ray.rllib", "ray._common.deprecation"):
+        logging.getLogger(name).setLevel(logging.ERROR)
 
 
 def _parse_address(address: str) -> tuple[str, int]:
