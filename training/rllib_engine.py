@@ -119,6 +119,10 @@ AUTH_MODE_VAR = "RAY_AUTH_MODE"
 TOKEN_VAR = "RAY_AUTH_TOKEN"
 TOKEN_PATH_VAR = "RAY_AUTH_TOKEN_PATH"
 DEFAULT_TOKEN_FILE = "~/.ray/auth_token"
+#: What to do on a client without a token.
+NO_TOKEN_FIX = (
+    f"copy the head's {DEFAULT_TOKEN_FILE} here, or set {TOKEN_VAR} to what `ray get-auth-token` prints on the head"
+)
 #: Ray's core logs this (as an error) whenever RLlib starts its env runners: RLlib puts its config in the
 #: object store and lets env runners restart, and Ray notes that a restart would fail if that object were
 #: lost (ray-project/ray#53727). The driver holds it for the whole run, so nothing is wrong and nothing is
@@ -464,10 +468,7 @@ class ClientAuth:
             return (
                 f"{head}: it requires token authentication, which {AUTH_MODE_VAR}={self.mode} turns off here; unset it"
             )
-        return (
-            f"{head}: it requires a token and this machine has none; copy the head's {DEFAULT_TOKEN_FILE} here, "
-            f"or set {TOKEN_VAR} to what `ray get-auth-token` prints on the head"
-        )
+        return f"{head}: it requires a token and this machine has none; {NO_TOKEN_FIX}"
 
 
 def client_auth(address: str, environ: MutableMapping[str, str] | None = None, home: Path | None = None) -> ClientAuth:
@@ -484,11 +485,11 @@ def client_auth(address: str, environ: MutableMapping[str, str] | None = None, h
     mode = environ.get(AUTH_MODE_VAR)
     if mode is None and source is not None:
         environ[AUTH_MODE_VAR] = mode = "token"
-        _refresh_ray_config()
+        if environ is os.environ:
+            _refresh_ray_config()
     if mode == "token" and source is None:
         raise SystemExit(
-            f"mdc-train: --address {address}: {AUTH_MODE_VAR}=token but this machine has no Ray token; copy the "
-            f"head's {DEFAULT_TOKEN_FILE} here, or set {TOKEN_VAR} to what `ray get-auth-token` prints on the head"
+            f"mdc-train: --address {address}: {AUTH_MODE_VAR}=token but this machine has no Ray token; {NO_TOKEN_FIX}"
         )
     return ClientAuth(mode, source)
 
