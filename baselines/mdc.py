@@ -85,6 +85,7 @@ import gymnasium
 import numpy as np
 
 from mdc_baselines.chain import ChainConfig, Constraint, chain_rates, own_constraint, relay_constraints
+from mdc_baselines.delay import DelayAwareConfig, ModuleDelayState, slowed_for_age
 from mdc_baselines.module_frames import closest_axis_point, relay_request, repel_direction, theta_y_axis
 from mdc_env.comms import split_ages
 from mdc_env.env import OBS, OBS_DIM
@@ -191,7 +192,9 @@ class MDCConfig:
     ``repel_speed``: repel rate as a fraction of the rated speed;
     ``broadcast``: relay avoidance to base-side modules (only with ``"repel"``);
     ``broadcast_depth``: hops a request travels; ``broadcast_distance`` (m) and
-    ``broadcast_lever`` (fraction of the link): when a module's own motion counts as insufficient.
+    ``broadcast_lever`` (fraction of the link): when a module's own motion counts as insufficient;
+    ``delay_aware``: the delay-aware law of :mod:`mdc_baselines.delay` (a :class:`DelayAwareConfig`, or
+    ``True`` for its defaults; ``None``/``False``: the paper's MDC), with every avoidance mode.
     """
 
     tau_end_effector: float = 0.25
@@ -204,8 +207,17 @@ class MDCConfig:
     broadcast_distance: float = 0.025
     broadcast_lever: float = 0.3
     chain: ChainConfig = field(default_factory=ChainConfig)
+    delay_aware: DelayAwareConfig | None = None
 
     def __post_init__(self) -> None:
+        if self.delay_aware is True:
+            object.__setattr__(self, "delay_aware", DelayAwareConfig())
+        elif self.delay_aware is False:
+            object.__setattr__(self, "delay_aware", None)
+        if self.delay_aware is not None and not isinstance(self.delay_aware, DelayAwareConfig):
+            raise TypeError(
+                f"MDCConfig.delay_aware must be a DelayAwareConfig, a bool or None, got {self.delay_aware!r}"
+            )
         if self.avoidance not in AVOIDANCE_MODES:
             raise ValueError(f"avoidance must be one of {AVOIDANCE_MODES}, got {self.avoidance!r}")
         for name in ("tau_end_effector", "tau_growth", "rated_speed", "repel_speed"):
@@ -236,23 +248,27 @@ class MDCController:
         base = config or MDCConfig()
         self.config = replace(base, **overrides) if overrides else base
         self._control_dt = DEFAULT_CONTROL_DT  # the chain avoider's clock; reset(env) reads the env's
+        self._delay_states: dict[str, ModuleDelayState] = {}  # the delay-aware law's memory, per module
 
     # -- one module -----------------------------------------------------------------------------
-    def goal_rates(self, obs: np.ndarray) -> np.ndarray:
-        """Joint rates (rad/s) from eqs. 4-6 and the first-order response, before avoidance."""
+    def goal_rates(self, obs: np.ndarray, rate_scale: float = 1.0) -> np.ndarray:
+        """Joint rates (rad/s) from eqs. 4-6 and the first-order response, before avoidance;
+        ``rate_scale`` is the delay-aware law's factor (1.0: the paper's MDC)."""
         cfg = self.config
         goal = joint_goal(obs[OBS["ee_position"]], obs[OBS["goal_position"]])
         tau = time_constant(obs[OBS["hops_to_end_effector"]][0], cfg.tau_end_effector, cfg.tau_growth)
-        return goal / tau
+        rates = goal / tau
+        return rates if rate_scale == 1.0 else rates * rate_scale
 
     def module_action(
-        self, obs: np.ndarray, requests: tuple[AvoidanceRequest, ...] = ()
+        self, obs: np.ndarray, requests: tuple[AvoidanceRequest, ...] = (), rate_scale: float = 1.0
     ) -> tuple[np.ndarray, list[AvoidanceRequest]]:
         """One module's action (fraction of rated speed, per joint in [−1, 1]) and the requests it sends.
 
         ``requests`` are broadcasts received from the end-effector-side neighbour, in its
         frame; this module maps them into its own with its own link length. The returned
-        requests are in this module's frame, for its base-side neighbour.
+        requests are in this module's frame, for its base-side neighbour. ``rate_scale``: see
+        :meth:`goal_rates`.
         """
         obs, healthy = _module_observation(obs)
         if not healthy:
@@ -261,7 +277,7 @@ class MDCController:
         rated = cfg.rated_speed
         fires = obs[OBS["proximity"]][0] > 0.5
         angles = obs[OBS["joint_angles"]]
-        rates = self.goal_rates(obs)
+        rates = self.goal_rates(obs, rate_scale)
         outgoing: list[AvoidanceRequest] = []
         if cfg.avoidance == "literal":
             rates = literal_avoidance(rates, float(fires))
@@ -305,8 +321,13 @@ class MDCController:
 
         Every row is one module acting on its own observation (no broadcast). MDC is
         deterministic and stateless; ``state``/``episode_start``/``deterministic`` exist
-        for interface compatibility.
+        for interface compatibility. The delay-aware law keeps each module's joint history, so it
+        runs through :meth:`act` only.
         """
+        if self.config.delay_aware is not None:
+            raise ValueError(
+                "the delay-aware MDC keeps each module's joint history: call act(observations), not predict"
+            )
         obs = np.asarray(observation, dtype=float)
         act = self.chain_module_action if self.config.avoidance == "chain" else self.module_action
         if obs.ndim == 1:
@@ -321,28 +342,60 @@ class MDCController:
         Messages flow from the end effector towards the base (the paper's one-way
         information flow). A module's base-side neighbour is the one whose observed hop
         count is one larger: that is how the modules are wired, no global index is used.
+        With ``delay_aware``, each module first corrects its own observation (:mod:`mdc_baselines.delay`).
         """
+        observations, scales = self._delay_corrected(observations)
         if self.config.avoidance == "chain":
             if any(split_ages(obs)[0].shape[-1] > OBS_DIM for obs in observations.values()):
                 # The env's neighbour channel carries the constraints: every module acts on its own observation.
                 return {
-                    agent: self.chain_module_action(obs)[0].astype(np.float32) for agent, obs in observations.items()
+                    agent: self.chain_module_action(obs, rate_scale=scales[agent])[0].astype(np.float32)
+                    for agent, obs in observations.items()
                 }
             # Constraints travel from the end effector towards the base, one hop per module.
-            return _down_the_chain(observations, self.chain_module_action, None)
+            return _down_the_chain(
+                observations, lambda obs, inbox, scale: self.chain_module_action(obs, inbox, scale), None, scales
+            )
         if not self.config.broadcast:
-            return {agent: self.module_action(obs)[0].astype(np.float32) for agent, obs in observations.items()}
-        return _down_the_chain(observations, lambda obs, inbox: self.module_action(obs, tuple(inbox)), ())
+            return {
+                agent: self.module_action(obs, rate_scale=scales[agent])[0].astype(np.float32)
+                for agent, obs in observations.items()
+            }
+        return _down_the_chain(
+            observations, lambda obs, inbox, scale: self.module_action(obs, tuple(inbox), scale), (), scales
+        )
+
+    def _delay_corrected(
+        self, observations: Mapping[str, np.ndarray]
+    ) -> tuple[Mapping[str, np.ndarray], dict[str, float]]:
+        """Every module's observation and goal-rate scale under the delay-aware law (as given, and 1.0,
+        without it). Each module corrects its own, with its own memory only."""
+        delay = self.config.delay_aware
+        if delay is None:
+            return observations, dict.fromkeys(observations, 1.0)
+        corrected: dict[str, np.ndarray] = {}
+        scales: dict[str, float] = {}
+        for agent, raw in observations.items():
+            full = np.asarray(raw, dtype=float)
+            obs, ages = split_ages(full)
+            state = self._delay_states.setdefault(agent, ModuleDelayState(delay))
+            age = 0.0 if ages is None else float(ages[0])
+            fixed, scales[agent] = state.correct(obs, age, self._control_dt, joint_goal)
+            corrected[agent] = full if fixed is obs else np.concatenate([fixed, full[obs.shape[0] :]])
+        return corrected, scales
 
     def chain_module_action(
-        self, obs: np.ndarray, received: tuple[tuple[Constraint, ...], np.ndarray] | None = None
+        self,
+        obs: np.ndarray,
+        received: tuple[tuple[Constraint, ...], np.ndarray] | None = None,
+        rate_scale: float = 1.0,
     ) -> tuple[np.ndarray, tuple[tuple[Constraint, ...], np.ndarray] | None]:
         """One module of the chain avoider: its action and the message for its base-side neighbour.
 
         ``received`` is the end-effector-side neighbour's message: its constraints in *its* frame and
         its joint angles (eqs. 2-3: this module maps them with its own link length). The message
         sent on is this module's constraints in its own frame and its angles. A failed module neither
-        moves nor relays.
+        moves nor relays. ``rate_scale``: see :meth:`goal_rates`.
         """
         obs, healthy = _module_observation(obs)
         if not healthy:
@@ -359,17 +412,22 @@ class MDCController:
             held.append(own_constraint(point, float(obs[OBS["obstacle_distance"]][0]), length, cfg.chain.depth))
         lever = max(float(np.linalg.norm(obs[OBS["ee_position"]])), length)
         gain = cfg.chain.step_gain * cfg.tau_end_effector / self._control_dt  # τ_EE = control period / step_gain
-        goal = gain * self.goal_rates(obs)
+        goal = gain * self.goal_rates(obs, rate_scale)
         if math.cos(float(angles[0])) < 0.0:
             # Past a quarter turn in θx the θy joint turns about Rx(−θx)·ŷ ≈ −ŷ of the module's frame,
             # so eq. 5's θy goal points the wrong way; the chain uses the axis it really has.
             goal[1] = -goal[1]
+        ages = split_ages(obs)[1]
+        chain = cfg.chain
+        if cfg.delay_aware is not None and ages is not None and ages.shape[0] > 1:
+            # The age of the nearest neighbour's reading: one hop of latency, what a constraint is late by.
+            chain = slowed_for_age(chain, float(ages[1]), cfg.delay_aware)
         rates = chain_rates(
             goal,
             held,
             float(angles[0]),
             cfg.rated_speed,
-            cfg.chain,
+            chain,
             lever,
             obs[OBS["joint_velocities"]],
         )
@@ -377,7 +435,9 @@ class MDCController:
         return action, ((tuple(held), angles.copy()) if held else None)
 
     def reset(self, env: Any = None, seed: int | None = None) -> None:
-        """MDC keeps no state between steps; the chain avoider reads the env's control period (its clock)."""
+        """MDC keeps no state between steps; the chain avoider and the delay-aware law read the env's control
+        period (their clock); the delay-aware law forgets every module's history."""
+        self._delay_states = {}
         env = getattr(env, "parallel", env)
         control_dt = getattr(env, "control_dt", None)
         if control_dt is not None:
@@ -427,14 +487,17 @@ def _module_observation(obs: np.ndarray) -> tuple[np.ndarray, bool]:
 
 
 def _down_the_chain(
-    observations: Mapping[str, np.ndarray], module_step: Callable[[np.ndarray, Any], tuple[np.ndarray, Any]], wire: Any
+    observations: Mapping[str, np.ndarray],
+    module_step: Callable[[np.ndarray, Any, float], tuple[np.ndarray, Any]],
+    wire: Any,
+    scales: Mapping[str, float],
 ) -> dict[str, np.ndarray]:
-    """Every module's action, computed from the end effector towards the base: ``module_step(obs, wire)``
-    returns a module's action and what it sends down the wire to its base-side neighbour (the module
-    whose observed hop count is one larger; no global index is used)."""
+    """Every module's action, computed from the end effector towards the base: ``module_step(obs, wire,
+    rate_scale)`` returns a module's action and what it sends down the wire to its base-side neighbour
+    (the module whose observed hop count is one larger; no global index is used)."""
     by_hops = sorted(observations, key=lambda a: float(observations[a][OBS["hops_to_end_effector"]][0]))
     actions: dict[str, np.ndarray] = {}
     for agent in by_hops:
-        action, wire = module_step(observations[agent], wire)
+        action, wire = module_step(observations[agent], wire, scales[agent])
         actions[agent] = action.astype(np.float32)
     return actions

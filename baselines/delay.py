@@ -1,0 +1,152 @@
+"""Delay-aware module law: MDC (and the chain avoider) on information that is late by the chain's latency.
+
+Why MDC breaks on the real chain (``comms=``, :mod:`mdc_env.comms`). Module ``i``, ``h`` hops from the
+end effector, computes ^iP_a and ^iP_d from messages that are ``h · L`` control steps old (``L`` the
+per-hop latency): its observation's ``goal_age``. Every module closes the *whole* rotational goal it
+sees, at a gain ``k_h = 1/τ_h`` (τ ×1.2 per hop towards the base), so the error ``e`` of the arm closes
+roughly as ``ė(t) = −Σ_h k_h · e(t − d_h)`` with ``d_h = h · L · Δt``. Such a loop stays stable while
+``Σ_h k_h · d_h`` is below about 1; MDC's six modules at one 0.1 s step per hop have ``Σ k_h d_h = 3.2``,
+and its arm swings hundreds of millimetres round the goal (``docs/baselines.md``).
+
+What a module can do about it, with what it has (its own observation, its own joint history):
+
+* **Own-motion prediction.** The stale ^iP_d is the goal in this module's frame *as the frame was when
+  the camera measured it*; the module has turned since. It knows by how much: its own joint angles
+  ``goal_age`` ago, from its own history. ``^iP_d ← R(θ_now)ᵀ · R(θ_then) · ^iP_d`` (``R = Ry·Rx``, the
+  module's rotation). ^iP_a needs no such correction: the end effector is carried by the module, its
+  coordinates in the module's frame do not change when the module turns. This removes the module's
+  own loop delay exactly; the motion of the others since then stays unknown.
+* **Age-scaled damping.** How wrong the stale goal can be is the age times how fast the information
+  changes: ``age · ω`` (rad), with ``ω`` the rate at which the module's rotational goal changed between
+  its last two fresh messages, or (a module that has just started moving sees no change yet) its own
+  joint speed, whichever is larger. The module scales its goal rate by
+  ``1 / (1 + damping · age · ω / max(|θ_goal|, min_goal))``: at full MDC speed while what it knows is
+  nearly still or far from closed, slower the more of its remaining goal the others may already have
+  closed. ``min_goal`` (rad) keeps the last few millimetres at full gain, where MDC's own approach is
+  slowest and staleness no longer matters.
+
+With information of age 0 (comms off, zero latency, the end-effector module always) neither applies
+and the module acts exactly as MDC (bitwise: ``tests/test_delay_aware.py``).
+
+The state (joint history, the last two message stamps and goals) is per module, kept by
+:class:`ModuleDelayState`; the history is bounded by :data:`MAX_HISTORY_STEPS`. Beyond it the oldest
+angles stand in, which is exact for the still start pose the links begin with.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from mdc_baselines.chain import ChainConfig
+from mdc_env.core import OBS
+from mdc_env.kinematics import module_rotation
+
+__all__ = ["MAX_HISTORY_STEPS", "DelayAwareConfig", "ModuleDelayState", "slowed_for_age"]
+
+#: Own joint angles a module keeps (control steps): a latency longer than this sees the oldest kept.
+MAX_HISTORY_STEPS = 4096
+
+
+@dataclass(frozen=True)
+class DelayAwareConfig:
+    """Parameters of the delay-aware law (module docstring); every module uses the same.
+
+    ``predict_own_motion``: rotate the stale ^iP_d by the module's own motion since it was measured;
+    ``damping`` (≥ 0): gain of the age-scaled damping (0 = off); ``min_goal`` (rad, > 0): rotational goals
+    below it count as this large in the damping; ``own_speed_weight`` (≥ 0): weight of the module's own
+    joint speed as a measure of how fast the chain moves (0 = the messages' rate of change only);
+    ``stop_time_s`` (s, > 0): the chain avoider's speed caps are scaled by
+    ``stop_time_s / (stop_time_s + age)``, ``age`` that of its nearest neighbour's reading, one hop of
+    latency: what a constraint is late by (see :func:`slowed_for_age`).
+    """
+
+    predict_own_motion: bool = True
+    damping: float = 3.0
+    min_goal: float = 0.1
+    own_speed_weight: float = 1.0
+    stop_time_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.predict_own_motion, (bool, np.bool_)):
+            raise TypeError(f"DelayAwareConfig.predict_own_motion must be a bool, got {self.predict_own_motion!r}")
+        checks = (("damping", False), ("min_goal", True), ("own_speed_weight", False), ("stop_time_s", True))
+        for name, positive in checks:
+            value = getattr(self, name)
+            valid = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if not valid or value < 0 or (positive and value == 0):
+                bound = "> 0" if positive else ">= 0"
+                raise ValueError(f"DelayAwareConfig.{name} must be a finite number {bound}, got {value!r}")
+
+
+class ModuleDelayState:
+    """One module's memory for the delay-aware law: its own joint angles, one entry per control step,
+    and its last two fresh rotational goals with the step their information was measured at."""
+
+    def __init__(self, config: DelayAwareConfig) -> None:
+        self.config = config
+        self._angles: deque[np.ndarray] = deque(maxlen=MAX_HISTORY_STEPS)
+        self._goals: list[tuple[int, np.ndarray]] = []
+        self._step = -1
+
+    def correct(
+        self,
+        obs: np.ndarray,
+        goal_age_s: float,
+        control_dt: float,
+        rotational_goal: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    ) -> tuple[np.ndarray, float]:
+        """This step's observation with ^iP_d predicted for the module's own motion, and the goal-rate
+        scale. ``rotational_goal(p_a, p_d)`` is the law's joint goal (rad); call once per control step.
+
+        With ``goal_age_s`` 0 the observation is returned as it is with a scale of 1.0.
+        """
+        self._step += 1
+        angles = obs[OBS["joint_angles"]]
+        self._angles.append(np.array(angles, dtype=float))
+        lag = int(round(goal_age_s / control_dt))
+        if lag <= 0:
+            self._goals.clear()  # fresh information: nothing to predict, no stale rate to keep
+            return obs, 1.0
+        cfg = self.config
+        if cfg.predict_own_motion:
+            then = self._angles[max(0, len(self._angles) - 1 - lag)]
+            turn = module_rotation(np.asarray(angles, dtype=float)).T @ module_rotation(then)
+            obs = obs.copy()
+            obs[OBS["goal_position"]] = turn @ obs[OBS["goal_position"]]
+        if cfg.damping == 0.0:
+            return obs, 1.0
+        goal = np.asarray(rotational_goal(obs[OBS["ee_position"]], obs[OBS["goal_position"]]), dtype=float)
+        speed = cfg.own_speed_weight * float(np.linalg.norm(obs[OBS["joint_velocities"]]))
+        speed = max(speed, self._message_rate(self._step - lag, goal, control_dt))
+        size = max(float(np.linalg.norm(goal)), cfg.min_goal)
+        return obs, 1.0 / (1.0 + cfg.damping * goal_age_s * speed / size)
+
+    def _message_rate(self, stamp: int, goal: np.ndarray, control_dt: float) -> float:
+        """How fast (rad/s) the rotational goal changed between the last two messages measured at
+        different steps (a repeated or lost message brings nothing new); 0 until there are two."""
+        if not self._goals or self._goals[-1][0] != stamp:
+            self._goals.append((stamp, goal))
+            del self._goals[:-2]
+        if len(self._goals) < 2:
+            return 0.0
+        (first, old), (last, new) = self._goals
+        return float(np.linalg.norm(new - old)) / ((last - first) * control_dt)
+
+
+def slowed_for_age(chain: ChainConfig, age_s: float, config: DelayAwareConfig) -> ChainConfig:
+    """The chain avoider's parameters for a module whose neighbour readings are ``age_s`` old: its speed caps (``cruise_speed``, ``link_speed``) scaled by
+    ``stop_time_s / (stop_time_s + age_s)``.
+
+    Why: the caps are sized so that the arm stops inside the sensor shell once a constraint arrives
+    (0.2 s from full speed); a constraint that arrives ``age_s`` late must find the arm slower to leave
+    the same margin. Age 0 returns ``chain`` itself.
+    """
+    if age_s <= 0.0:
+        return chain
+    share = config.stop_time_s / (config.stop_time_s + age_s)
+    return replace(chain, cruise_speed=chain.cruise_speed * share, link_speed=chain.link_speed * share)
