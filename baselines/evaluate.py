@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from mdc_baselines.cli import HelpFormatter
+from mdc_baselines.delay import DelayAwareConfig
 from mdc_baselines.legacy_names import legacy_custom_objects
 from mdc_baselines.mdc import AVOIDANCE_MODES, MDCConfig, MDCController
 from mdc_baselines.plotting import (
@@ -815,6 +816,7 @@ _MDC_OPTIONS = (
     ("broadcast_depth", "broadcast_depth", "--broadcast-depth"),
     ("tau_ee", "tau_end_effector", "--tau-ee"),
     ("tau_growth", "tau_growth", "--tau-growth"),
+    ("delay_aware", "delay_aware", "--delay-aware"),
 )
 
 
@@ -848,6 +850,13 @@ def _add_mdc_options(parser: argparse.ArgumentParser) -> None:
         metavar="FACTOR",
         help=f"τ factor per hop towards the base (default: {defaults.tau_growth})",
     )
+    group.add_argument(
+        "--delay-aware",
+        action="store_true",
+        default=None,
+        help="the delay-aware module law for a chain with latency (mdc_baselines.delay; with any --avoidance "
+        "and --broadcast); with fresh information it is the paper's MDC",
+    )
 
 
 def _mdc_config(parser: argparse.ArgumentParser, args: argparse.Namespace) -> MDCConfig | None:
@@ -876,7 +885,7 @@ def mdc_label(config: MDCConfig) -> str:
     # Field by field, not asdict: a nested config (chain) compares as itself, not as a dict.
     values = {f.name: getattr(config, f.name) for f in fields(config)}
     changed = [
-        f"{k}={v}"
+        "delay_aware" if k == "delay_aware" and v == DelayAwareConfig() else f"{k}={v}"
         for k, v in values.items()
         if v != getattr(default, k) and not (k.startswith("broadcast_") and not config.broadcast)
     ]

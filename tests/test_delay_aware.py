@@ -146,3 +146,22 @@ def test_mdc_config_takes_true_for_the_defaults_and_refuses_other_values() -> No
 def test_predict_refuses_the_delay_aware_law() -> None:
     with pytest.raises(ValueError, match="act\\(observations\\)"):
         MDCController(delay_aware=True).predict(np.zeros(OBS_DIM))
+
+
+def test_mdc_eval_delay_aware_combines_with_avoidance_and_broadcast(capsys) -> None:
+    from mdc_baselines.evaluate import evaluate_command
+
+    argv = ["--delay-aware", "--avoidance", "repel", "--broadcast", "--scenario", "random_reach"]
+    argv += ["--episodes", "2", "--env-kwargs", "backend=kinematic", 'comms={"latency_steps": 1}']
+    results = evaluate_command(argv, out=lambda line: None)
+    assert [r.policy for r in results] == ["mdc[broadcast=True, delay_aware]"] * 2
+
+
+def test_mdc_eval_refuses_delay_aware_for_a_policy_that_is_not_mdc(capsys) -> None:
+    from mdc_baselines.evaluate import main
+
+    with pytest.raises(SystemExit) as raised:
+        main(["--policy", "dls", "--delay-aware"])
+    assert raised.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert error == "mdc-eval: error: --delay-aware is an MDC option; it does nothing with --policy dls"
