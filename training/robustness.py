@@ -61,6 +61,8 @@ __all__ = [
     "Condition",
     "RobustController",
     "conditions",
+    "grid_conditions",
+    "model_controller",
     "default_controllers",
     "default_families",
     "degradation_level",
@@ -92,14 +94,18 @@ class Condition:
 
     factor: str
     level: float
+    with_dropout: float = 0.0  # a second factor at the same point (the latency × dropout grid)
 
     @property
     def ideal(self) -> bool:
-        return self.level == 0
+        return self.level == 0 and self.with_dropout == 0
 
     @property
     def key(self) -> str:
-        return "ideal" if self.ideal else f"{self.factor}={self.level:g}"
+        if self.ideal:
+            return "ideal"
+        own = f"{self.factor}={self.level:g}"
+        return own if self.with_dropout == 0 else f"{own},dropout={self.with_dropout:g}"
 
     def env_kwargs(self, observe_age: bool) -> dict[str, Any]:
         """The env arguments of this point. The ideal arm has every model off, except for a controller
@@ -112,10 +118,17 @@ class Condition:
             link = {**link, "dropout": float(self.level), "observe_age": observe_age}
         elif self.factor not in FACTORS:
             raise ValueError(f"unknown factor {self.factor!r} (known: {', '.join(FACTORS)})")
+        if self.with_dropout:
+            link = {**link, "dropout": float(self.with_dropout), "observe_age": observe_age}
         kwargs: dict[str, Any] = {"comms": link} if link else {}
         if self.factor == "camera_noise" and not self.ideal:
             kwargs["sensors"] = {"camera": camera_with_noise(self.level)}
         return kwargs
+
+
+def grid_conditions(latencies: Sequence[int], dropouts: Sequence[float]) -> list[Condition]:
+    """Every (latency, dropout) pair as one sweep point each, the ideal arm once."""
+    return [Condition("latency", latency, with_dropout=p) for latency in latencies for p in dropouts]
 
 
 def conditions(factors: Mapping[str, Sequence[float]] = FACTORS) -> list[Condition]:
@@ -153,7 +166,7 @@ REACH_FAMILIES = ("random_reach", "random_failure")
 ALL_FAMILIES = (*REACH_FAMILIES, "blocking_bars_verified")
 
 
-def _model_controller(label: str, model: Path, families: tuple[str, ...]) -> RobustController:
+def model_controller(label: str, model: Path, families: tuple[str, ...]) -> RobustController:
     """A shipped model with its card's env arguments; it observes ages if it was trained with them."""
     env_kwargs = model_env_kwargs(model)
     comms = env_kwargs.get("comms")
@@ -178,14 +191,26 @@ def default_controllers(root: Path = ROOT) -> list[RobustController]:
             {"neighbour_hops": 5},
             families=("blocking_bars_verified",),
         ),
+        # The delay-aware law reads the ages of its information: it observes them.
+        RobustController(
+            "MDC delay-aware", "mdc", MDCConfig(delay_aware=True), families=ALL_FAMILIES, observe_age=True
+        ),
+        RobustController(
+            "MDC chain delay-aware",
+            "mdc",
+            MDCConfig(avoidance="chain", delay_aware=True),
+            {"neighbour_hops": 5},
+            families=("blocking_bars_verified",),
+            observe_age=True,
+        ),
         RobustController("DLS", "dls-observations", families=ALL_FAMILIES),
-        _model_controller("ppo_shared_random_reach", models / "ppo_shared_random_reach.zip", REACH_FAMILIES),
+        model_controller("ppo_shared_random_reach", models / "ppo_shared_random_reach.zip", REACH_FAMILIES),
     ]
     randomised = models / "ppo_shared_random_reach_dr.zip"
     if randomised.is_file():
-        controllers.append(_model_controller("ppo_shared_random_reach_dr", randomised, REACH_FAMILIES))
+        controllers.append(model_controller("ppo_shared_random_reach_dr", randomised, REACH_FAMILIES))
     avoid = _median_seed_model(models / "ppo_shared_avoid")
-    controllers.append(_model_controller(f"ppo_shared_avoid/{avoid.stem}", avoid, ("blocking_bars_verified",)))
+    controllers.append(model_controller(f"ppo_shared_avoid/{avoid.stem}", avoid, ("blocking_bars_verified",)))
     return controllers
 
 

@@ -1,0 +1,157 @@
+"""The delay-aware MDC against its goals: a latency × dropout grid and other module counts, on the
+robustness sweep's machinery (``mdc_training.robustness``: the same cells, controllers and families).
+
+::
+
+    python -m benchmarks.delay_aware --out docs/robustness/delay_aware          # the committed tables
+    python -m benchmarks.delay_aware --out /tmp/delay --episodes 5              # a quick look
+
+Two sweeps, each resumable (``--out/grid/robustness.json``, ``--out/modules/robustness.json``):
+
+* **grid**: every latency of 0-5 control steps per hop with every dropout of 0-30 % on ``random_reach``,
+  for the best hand-coded law under latency (MDC delay-aware) and the best learned one
+  (``ppo_shared_random_reach_dr``);
+* **modules**: latency 0-5 on ``random_reach`` with 4, 9 and 12 modules, for MDC, MDC delay-aware and
+  ``ppo_shared_random_reach_dr`` (trained on six: zero-shot there).
+
+``--out/delay_aware.md`` has both tables and, per row, the share of the controller's ideal success at
+every point, against the issue's goal of 90 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from mdc_baselines.mdc import MDCConfig
+from mdc_baselines.shipped import ROOT
+from mdc_training.report import Family
+from mdc_training.robustness import (
+    DEGRADED_SHARE,
+    Condition,
+    RobustController,
+    default_families,
+    grid_conditions,
+    model_controller,
+    sweep,
+)
+
+LATENCIES = (0, 1, 2, 3, 4, 5)
+DROPOUTS = (0.0, 0.1, 0.2, 0.3)
+MODULE_COUNTS = (4, 9, 12)
+
+
+def controllers(families: Sequence[str]) -> list[RobustController]:
+    """MDC, MDC delay-aware and the randomised-trained policy on ``families``."""
+    policy = model_controller(
+        "ppo_shared_random_reach_dr", ROOT / "models" / "ppo_shared_random_reach_dr.zip", tuple(families)
+    )
+    return [
+        RobustController("MDC", "mdc", families=tuple(families)),
+        RobustController(
+            "MDC delay-aware", "mdc", MDCConfig(delay_aware=True), families=tuple(families), observe_age=True
+        ),  # fmt: skip
+        policy,
+    ]
+
+
+def module_families(episodes: int) -> list[Family]:
+    """``random_reach`` (the sweep's held-out seeds) with each of :data:`MODULE_COUNTS` modules."""
+    reach = next(f for f in default_families(episodes) if f.key == "random_reach")
+    return [
+        Family(
+            f"random_reach_{n}_modules",
+            f"random_reach, {n} modules",
+            "random_reach",
+            episodes,
+            seed=reach.seed,
+            env_kwargs={"num_modules": n},
+        )  # fmt: skip
+        for n in MODULE_COUNTS
+    ]
+
+
+def _rate(cells: Mapping[str, Any], family: str, controller: str, point: Condition) -> float | None:
+    cell = cells.get(f"{family}|{controller}|{point.key}")
+    return None if cell is None else cell["success_rate"]
+
+
+def _cell_text(rate: float | None, ideal: float | None) -> str:
+    if rate is None:
+        return "—"
+    text = f"{100 * rate:.0f} %"
+    if ideal:
+        share = rate / ideal
+        text += f" ({100 * share:.0f} %{'' if share >= DEGRADED_SHARE else ' ✗'})"
+    return text
+
+
+def grid_table(cells: Mapping[str, Any], names: Sequence[str]) -> str:
+    """Success on ``random_reach`` per latency (rows) and dropout (columns), with its share of the ideal."""
+    out = []
+    for name in names:
+        ideal = _rate(cells, "random_reach", name, Condition("latency", 0))
+        lines = [f"**{name}**", "", "| latency \\ dropout | " + " | ".join(f"{100 * p:.0f} %" for p in DROPOUTS) + " |"]
+        lines.append("|---" * (len(DROPOUTS) + 1) + "|")
+        for latency in LATENCIES:
+            row = [_cell_text(_rate(cells, "random_reach", name, Condition("latency", latency, p)), ideal)
+                   for p in DROPOUTS]  # fmt: skip
+            lines.append(f"| {latency} | " + " | ".join(row) + " |")
+        out.append("\n".join(lines))
+    return "\n\n".join(out)
+
+
+def modules_table(cells: Mapping[str, Any], families: Sequence[Family], names: Sequence[str]) -> str:
+    """Success per module count and controller (rows) at each latency (columns), with its share of the ideal."""
+    lines = ["| modules | controller | " + " | ".join(f"latency {latency}" for latency in LATENCIES) + " |"]
+    lines.append("|---|---" + "|---" * len(LATENCIES) + "|")
+    for family in families:
+        count = family.env_kwargs["num_modules"]
+        for name in names:
+            ideal = _rate(cells, family.key, name, Condition("latency", 0))
+            row = [_cell_text(_rate(cells, family.key, name, Condition("latency", latency)), ideal)
+                   for latency in LATENCIES]  # fmt: skip
+            lines.append(f"| {count} | {name} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.delay_aware", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, required=True, help="output folder (a sweep there resumes)")
+    parser.add_argument("--episodes", type=int, default=30, help="episodes per point")
+    parser.add_argument("--jobs", type=int, default=2, help="worker processes")
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.jobs < 1:
+        parser.error("--episodes and --jobs must be positive")
+    for folder in ("grid", "modules"):
+        (args.out / folder).mkdir(parents=True, exist_ok=True)
+    reach = [f for f in default_families(args.episodes) if f.key == "random_reach"]
+    grid_controllers = controllers(["random_reach"])[1:]
+    grid = sweep(reach, grid_controllers, grid_conditions(LATENCIES, DROPOUTS), "kinematic", args.out / "grid",
+                 jobs=args.jobs)  # fmt: skip
+    families = module_families(args.episodes)
+    module_controllers = controllers([f.key for f in families])
+    latency_points = [Condition("latency", latency) for latency in LATENCIES]
+    modules = sweep(families, module_controllers, latency_points, "kinematic", args.out / "modules", jobs=args.jobs)
+    command = "python -m benchmarks.delay_aware " + " ".join(sys.argv[1:] if argv is None else argv)
+    text = (
+        "# The delay-aware MDC: latency × dropout, and other module counts\n\n"
+        f"Made by `{command.strip()}` on kinematic arms, {args.episodes} episodes of `random_reach` "
+        "(the robustness sweep's held-out seeds) per point. Each cell: success, and in brackets its share "
+        f"of the controller's own ideal success (latency 0, no dropout); ✗ where it is below "
+        f"{DEGRADED_SHARE:.0%}, the goal.\n\n## Latency (control steps per hop) × dropout, 6 modules\n\n"
+        + grid_table(grid, [c.label for c in grid_controllers])
+        + "\n\n## Other module counts (no dropout)\n\n"
+        + modules_table(modules, families, [c.label for c in module_controllers])
+        + "\n"
+    )
+    (args.out / "delay_aware.md").write_text(text)
+    print(f"wrote {args.out / 'delay_aware.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
