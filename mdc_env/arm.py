@@ -115,11 +115,19 @@ SIMULATION_MODULE = ModuleSpec(
 )
 
 
+#: The most modules an arm may have. Far beyond the paper's six and the report's twelve; it bounds what an
+#: arm costs (scenario sampling, the chain's messages, the observation with neighbour blocks), so that a
+#: mistyped count is a one-line error instead of a machine-filling build.
+MAX_MODULES = 40
+
+
 def _check_count(value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"num_modules must be an integer, got {value!r} ({type(value).__name__})")
     if int(value) < 1:
         raise ValueError(f"num_modules must be at least 1, got {value!r}")
+    if int(value) > MAX_MODULES:
+        raise ValueError(f"num_modules must be at most {MAX_MODULES} (mdc_env.arm.MAX_MODULES), got {value!r}")
     return int(value)
 
 
@@ -152,6 +160,10 @@ class ArmSpec:
         modules = tuple(modules)
         if len(modules) < 1:
             raise ValueError("ArmSpec.modules must hold at least 1 module, got 0")
+        if len(modules) > MAX_MODULES:
+            raise ValueError(
+                f"ArmSpec.modules must hold at most {MAX_MODULES} modules (MAX_MODULES), got {len(modules)}"
+            )
         for k, m in enumerate(modules):
             if not isinstance(m, ModuleSpec):
                 raise TypeError(f"ArmSpec.modules[{k}] must be a ModuleSpec, got {m!r}")

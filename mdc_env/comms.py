@@ -67,6 +67,7 @@ __all__ = [
     "MAX_AGE_S",
     "CommsConfig",
     "ChainObserver",
+    "check_fits_episode",
     "latency_steps_for",
     "noise_generator",
     "observation_dim",
@@ -133,6 +134,19 @@ def parse_comms(value: object) -> CommsConfig | None:
     if isinstance(value, Mapping):
         return from_fields(CommsConfig, value, "comms")
     raise TypeError(f"comms must be a CommsConfig, a mapping of its fields or None, got {value!r}")
+
+
+def check_fits_episode(config: CommsConfig | None, episode_steps: int) -> CommsConfig | None:
+    """``config`` if its latency lets a message sent in an episode of ``episode_steps`` control steps arrive
+    within it, else a one-line error. Why refuse: the links hold every message in flight (``latency_steps``
+    per link and direction) and start warmed up over ``(N − 1) · latency_steps`` steps, so an unbounded
+    latency would fill the machine's memory and never finish a reset, to model links that deliver nothing."""
+    if config is not None and config.latency_steps > episode_steps:
+        raise ValueError(
+            f"comms.latency_steps must be at most the episode's {episode_steps} control steps (no message sent "
+            f"in it would arrive), got {config.latency_steps}"
+        )
+    return config
 
 
 def latency_steps_for(latency_s: float, control_dt: float) -> int:

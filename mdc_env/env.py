@@ -17,7 +17,7 @@ from pettingzoo import ParallelEnv
 
 from mdc_env import bounds, core, kernels, messages
 from mdc_env.arm import ArmSpec, ModuleSpec
-from mdc_env.comms import ChainObserver, CommsConfig, noise_generator, parse_comms
+from mdc_env.comms import ChainObserver, CommsConfig, check_fits_episode, noise_generator, parse_comms
 from mdc_env.comms import observation_space as comms_observation_space
 from mdc_env.core import DEFAULT_REWARD_WEIGHTS, OBS, OBS_DIM, OBSERVATION_FIELDS, ArmConstants, BatchObstacles
 from mdc_env.infos import REWARD_KEYS
@@ -359,6 +359,7 @@ class ModularArmEnv(ParallelEnv):
         self.terminate_on_contact = bool(terminate_on_contact)
         self.reward_weights = self._check_weights(reward_weights)
         self.max_cycles = self.scenario.episode_cycles(float(control_dt))
+        check_fits_episode(self._comms, self.max_cycles)
         self.success_tolerance = self.scenario.success_tolerance
         self.backend_name = backend
         self._sim = make_backend(
@@ -453,7 +454,7 @@ class ModularArmEnv(ParallelEnv):
 
     @comms.setter
     def comms(self, value: CommsConfig | Mapping[str, Any] | None) -> None:
-        config = parse_comms(value)
+        config = check_fits_episode(parse_comms(value), self.max_cycles)
         if self._ages_observed(config) != self._ages_observed(self._comms):
             raise ValueError(
                 "comms: this change would add or remove the age entries of the observation; "

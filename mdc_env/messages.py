@@ -43,6 +43,7 @@ from functools import lru_cache
 import numpy as np
 from gymnasium import spaces
 
+from mdc_env.arm import MAX_MODULES
 from mdc_env.bounds import REFERENCE_LIMITS, ObservationLimits, module_bounds
 from mdc_env.core import OBS_DIM, ArmConstants, Readings, observation_matrix
 
@@ -85,14 +86,22 @@ NEIGHBOUR_DIM = sum(size for _, size, _, _ in NEIGHBOUR_FIELDS)
 _POINTS = slice(NEIGHBOUR["arm_point"].start, NEIGHBOUR["obstacle_point"].stop)
 
 
+#: The largest hop count: beyond it every block would be padding on any arm (``MAX_MODULES − 1``).
+MAX_HOPS = MAX_MODULES - 1
+
+
 def check_neighbour_hops(value: object) -> int:
-    """``value`` as a hop count: a non-negative integer (not a bool), else a one-line error."""
-    if type(value) is int and value >= 0:  # the common case, without the slower abstract-class check
+    """``value`` as a hop count: an integer (not a bool) in ``[0, MAX_HOPS]``, else a one-line error."""
+    if type(value) is int and 0 <= value <= MAX_HOPS:  # the common case, without the slower abstract-class check
         return value
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"neighbour_hops must be a non-negative integer, got {value!r}")
     if value < 0:
         raise ValueError(f"neighbour_hops must be a non-negative integer, got {value!r}")
+    if value > MAX_HOPS:
+        raise ValueError(
+            f"neighbour_hops must be at most {MAX_HOPS} (no arm has more than {MAX_MODULES} modules), got {value!r}"
+        )
     return int(value)
 
 

@@ -349,3 +349,60 @@ def test_failure_schedules_lock_exactly_the_failed_modules_from_their_failure_ti
         previous = angles
     if kind == "every_at_zero":
         np.testing.assert_allclose(angles, env.episode.joint_angles, atol=1e-6)  # the arm never moved
+
+
+# -- options that size a buffer: refused in one line, in bounded time and memory ------------------------------
+def _refused_quickly(kwargs: dict, *names: str) -> None:
+    """``parallel_env(**kwargs)`` refuses in one line naming ``names``, in a child process capped at 1 GiB
+    of address space beyond the interpreter's and 30 s (the measured failures: 23 GB, and no answer in 40 s)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import resource, mdc_env\n"
+        "soft, hard = resource.getrlimit(resource.RLIMIT_AS)\n"
+        "import os\n"
+        "used = int(open('/proc/self/statm').read().split()[0]) * os.sysconf('SC_PAGE_SIZE')\n"
+        "resource.setrlimit(resource.RLIMIT_AS, (used + 2**30, hard))\n"
+        f"mdc_env.parallel_env(scenario='random_reach', backend='kinematic', **{kwargs!r})\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    assert done.returncode != 0, "accepted"
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("ValueError: "), done.stderr[-500:]
+    assert all(name in last for name in names), last
+
+
+@pytest.mark.parametrize(
+    "kwargs, names",
+    [
+        ({"comms": {"latency_steps": 10**9}}, ("comms.latency_steps", "200 control steps")),
+        ({"comms": {"latency_steps": 100_000}}, ("comms.latency_steps",)),
+        ({"neighbour_hops": 1_000_000}, ("neighbour_hops", "39")),
+        ({"num_modules": 100_000}, ("num_modules", "40")),
+    ],
+)
+def test_options_that_size_a_buffer_beyond_the_episode_or_the_chain_are_refused(kwargs: dict, names) -> None:
+    _refused_quickly(kwargs, *names)
+
+
+@SLOW
+@given(latency=st.integers(min_value=201, max_value=10**12))
+def test_any_latency_longer_than_the_episode_is_refused(latency: int) -> None:
+    _raises_naming(lambda: mdc_env.parallel_env(scenario="random_reach", comms={"latency_steps": latency}),
+                   "comms.latency_steps")  # fmt: skip
+
+
+def test_the_largest_accepted_latency_and_hops_reset_within_bounds() -> None:
+    import resource
+    import time
+
+    started = time.perf_counter()
+    env = mdc_env.parallel_env(
+        scenario="random_reach", backend="kinematic", neighbour_hops=5, comms={"latency_steps": 200}
+    )
+    env.reset(seed=0)
+    env.step({a: env.action_space(a).sample() for a in env.agents})
+    env.close()
+    assert time.perf_counter() - started < 30.0
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss < 4 * 2**20  # kB: under 4 GB
