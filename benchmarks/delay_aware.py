@@ -15,7 +15,9 @@ Two sweeps, each resumable (``--out/grid/robustness.json``, ``--out/modules/robu
   ``ppo_shared_random_reach_dr`` (trained on six: zero-shot there).
 
 ``--out/delay_aware.md`` has both tables and, per row, the share of the controller's ideal success at
-every point, against the issue's goal of 90 %.
+every point, against the goal of 90 %. ``--figure PATH`` draws one delayed episode instead (distance to
+the goal against time, MDC and its delay-aware law at 1 and 3 control steps per hop; the figure of
+``docs/baselines.md``).
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from mdc_baselines.mdc import MDCConfig
+from mdc_baselines.evaluate import make_env, run_episode
+from mdc_baselines.mdc import MDCConfig, MDCController
 from mdc_baselines.shipped import ROOT
 from mdc_training.report import Family
 from mdc_training.robustness import (
@@ -118,12 +121,61 @@ def modules_table(cells: Mapping[str, Any], families: Sequence[Family], names: S
     return "\n".join(lines)
 
 
+#: The episode of the figure: the first held-out random_reach seed of the sweep.
+FIGURE_SEED = 2_000_000
+
+
+def distance_curve(config: MDCConfig, latency: int, seed: int = FIGURE_SEED) -> tuple[list[float], list[float]]:
+    """Times (s) and end-effector-to-goal distances (mm) of one ``random_reach`` episode (kinematic)."""
+    env = make_env("random_reach", {"backend": "kinematic", "comms": {"latency_steps": latency}})
+    try:
+        result = run_episode(env, MDCController(config), seed, record=True)
+    finally:
+        env.close()
+    traj = result.trajectory
+    distances = [1000.0 * float(d) for d in ((traj.end_effector - traj.goal) ** 2).sum(axis=1) ** 0.5]
+    return [float(t) for t in traj.times], distances
+
+
+def write_figure(path: Path, seed: int = FIGURE_SEED) -> Path:
+    """MDC and MDC delay-aware on one episode at 1 and 3 control steps of latency per hop."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    for ax, latency in zip(axes, (1, 3), strict=True):
+        for label, config, style in (("MDC", MDCConfig(), "-"), ("MDC delay-aware", MDCConfig(delay_aware=True), "-")):
+            times, distances = distance_curve(config, latency, seed)
+            ax.plot(times, distances, style, label=label)
+        ax.axhline(10.0, color="0.5", lw=0.8, ls=":", label="success tolerance (10 mm)")
+        ax.set_title(f"latency {latency} control step{'s' if latency > 1 else ''} (0.1 s) per hop")
+        ax.set_xlabel("time (s)")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("end effector to goal (mm)")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"random_reach, seed {seed}, six modules: distance to the goal")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.delay_aware", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, required=True, help="output folder (a sweep there resumes)")
+    parser.add_argument("--out", type=Path, help="output folder (a sweep there resumes)")
+    parser.add_argument("--figure", type=Path, help="draw the one-episode figure to this PNG instead")
     parser.add_argument("--episodes", type=int, default=30, help="episodes per point")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes")
     args = parser.parse_args(argv)
+    if args.figure is not None:
+        print(f"wrote {write_figure(args.figure)}")
+        return 0
+    if args.out is None:
+        parser.error("give --out (the sweeps) or --figure (the one-episode figure)")
     if args.episodes < 1 or args.jobs < 1:
         parser.error("--episodes and --jobs must be positive")
     for folder in ("grid", "modules"):
