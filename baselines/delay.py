@@ -21,9 +21,10 @@ What a module can do about it, with what it has (its own observation, its own jo
   its last two fresh messages, or (a module that has just started moving sees no change yet) its own
   joint speed, whichever is larger. The module scales its goal rate by
   ``1 / (1 + damping · age · ω / max(|θ_goal|, min_goal))``: at full MDC speed while what it knows is
-  nearly still or far from closed, slower the more of its remaining goal the others may already have
-  closed. ``min_goal`` (rad) keeps the last few millimetres at full gain, where MDC's own approach is
-  slowest and staleness no longer matters.
+  nearly still, slower the more its goal may have moved since. ``min_goal`` (rad) makes the damping
+  depend on that drift ``age · ω`` alone for goals below it (most of an episode: 0.8 rad by default),
+  rather than on the drift relative to a small remaining goal, which would stall the slow last
+  approach where MDC is slowest anyway.
 
 With information of age 0 (comms off, zero latency, the end-effector module always) neither applies
 and the module acts exactly as MDC (bitwise: ``tests/test_delay_aware.py``).
@@ -58,7 +59,8 @@ class DelayAwareConfig:
 
     ``predict_own_motion``: rotate the stale ^iP_d by the module's own motion since it was measured;
     ``damping`` (≥ 0): gain of the age-scaled damping (0 = off); ``min_goal`` (rad, > 0): rotational goals
-    below it count as this large in the damping; ``own_speed_weight`` (≥ 0): weight of the module's own
+    below it count as this large in the damping. The defaults were tuned on ``random_reach`` seeds
+    7000-7039 (``python -m benchmarks.delay_aware --candidates``), not on the sweep's held-out seeds; ``own_speed_weight`` (≥ 0): weight of the module's own
     joint speed as a measure of how fast the chain moves (0 = the messages' rate of change only);
     ``stop_time_s`` (s, > 0): the chain avoider's speed caps are scaled by
     ``stop_time_s / (stop_time_s + age)``, ``age`` that of its nearest neighbour's reading, one hop of
@@ -66,8 +68,8 @@ class DelayAwareConfig:
     """
 
     predict_own_motion: bool = True
-    damping: float = 3.0
-    min_goal: float = 0.1
+    damping: float = 15.0
+    min_goal: float = 0.8
     own_speed_weight: float = 1.0
     stop_time_s: float = 0.1
 
@@ -138,15 +140,18 @@ class ModuleDelayState:
         return float(np.linalg.norm(new - old)) / ((last - first) * control_dt)
 
 
-def slowed_for_age(chain: ChainConfig, age_s: float, config: DelayAwareConfig) -> ChainConfig:
-    """The chain avoider's parameters for a module whose neighbour readings are ``age_s`` old: its speed caps (``cruise_speed``, ``link_speed``) scaled by
-    ``stop_time_s / (stop_time_s + age_s)``.
+def slowed_for_age(chain: ChainConfig, age_s: float, config: DelayAwareConfig, rate_scale: float = 1.0) -> ChainConfig:
+    """The chain avoider's parameters for a module whose neighbour readings are ``age_s`` old and whose
+    goal-rate scale is ``rate_scale`` (:meth:`ModuleDelayState.correct`): its speed caps (``cruise_speed``,
+    ``link_speed``) scaled by ``rate_scale · stop_time_s / (stop_time_s + age_s)``.
 
-    Why: the caps are sized so that the arm stops inside the sensor shell once a constraint arrives
-    (0.2 s from full speed); a constraint that arrives ``age_s`` late must find the arm slower to leave
-    the same margin. Age 0 returns ``chain`` itself.
+    Why the caps: the chain avoider's goal rates are far above its caps (τ_EE is one control period over
+    ``step_gain``), so scaling the rates alone would change nothing; and the caps are sized so that the
+    arm stops inside the sensor shell once a constraint arrives (0.2 s from full speed): a constraint that
+    arrives ``age_s`` late must find the arm slower to leave the same margin. Age 0 and a scale of 1
+    return ``chain`` itself.
     """
-    if age_s <= 0.0:
+    share = rate_scale * (config.stop_time_s / (config.stop_time_s + age_s) if age_s > 0.0 else 1.0)
+    if share == 1.0:
         return chain
-    share = config.stop_time_s / (config.stop_time_s + age_s)
     return replace(chain, cruise_speed=chain.cruise_speed * share, link_speed=chain.link_speed * share)

@@ -344,7 +344,7 @@ class MDCController:
         count is one larger: that is how the modules are wired, no global index is used.
         With ``delay_aware``, each module first corrects its own observation (:mod:`mdc_baselines.delay`).
         """
-        observations, scales = self._delay_corrected(observations)
+        observations, scales = self.delay_corrected(observations)
         if self.config.avoidance == "chain":
             if any(split_ages(obs)[0].shape[-1] > OBS_DIM for obs in observations.values()):
                 # The env's neighbour channel carries the constraints: every module acts on its own observation.
@@ -365,11 +365,12 @@ class MDCController:
             observations, lambda obs, inbox, scale: self.module_action(obs, tuple(inbox), scale), (), scales
         )
 
-    def _delay_corrected(
+    def delay_corrected(
         self, observations: Mapping[str, np.ndarray]
     ) -> tuple[Mapping[str, np.ndarray], dict[str, float]]:
         """Every module's observation and goal-rate scale under the delay-aware law (as given, and 1.0,
-        without it). Each module corrects its own, with its own memory only."""
+        without it). Each module corrects its own, with its own memory only. (Public so that other
+        delay laws can be measured against it: ``benchmarks.delay_aware --candidates``.)"""
         delay = self.config.delay_aware
         if delay is None:
             return observations, dict.fromkeys(observations, 1.0)
@@ -412,16 +413,16 @@ class MDCController:
             held.append(own_constraint(point, float(obs[OBS["obstacle_distance"]][0]), length, cfg.chain.depth))
         lever = max(float(np.linalg.norm(obs[OBS["ee_position"]])), length)
         gain = cfg.chain.step_gain * cfg.tau_end_effector / self._control_dt  # τ_EE = control period / step_gain
-        goal = gain * self.goal_rates(obs, rate_scale)
+        goal = gain * self.goal_rates(obs)  # the delay-aware scale acts on the caps (slowed_for_age)
         if math.cos(float(angles[0])) < 0.0:
             # Past a quarter turn in θx the θy joint turns about Rx(−θx)·ŷ ≈ −ŷ of the module's frame,
             # so eq. 5's θy goal points the wrong way; the chain uses the axis it really has.
             goal[1] = -goal[1]
         ages = split_ages(obs)[1]
         chain = cfg.chain
-        if cfg.delay_aware is not None and ages is not None and ages.shape[0] > 1:
+        if cfg.delay_aware is not None and ages is not None:
             # The age of the nearest neighbour's reading: one hop of latency, what a constraint is late by.
-            chain = slowed_for_age(chain, float(ages[1]), cfg.delay_aware)
+            chain = slowed_for_age(chain, float(ages[1]) if ages.shape[0] > 1 else 0.0, cfg.delay_aware, rate_scale)
         rates = chain_rates(
             goal,
             held,

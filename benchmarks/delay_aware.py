@@ -15,7 +15,8 @@ Two sweeps, each resumable (``--out/grid/robustness.json``, ``--out/modules/robu
   ``ppo_shared_random_reach_dr`` (trained on six: zero-shot there).
 
 ``--out/delay_aware.md`` has both tables and, per row, the share of the controller's ideal success at
-every point, against the goal of 90 %. ``--figure PATH`` draws one delayed episode instead (distance to
+every point, against the goal of 90 %. ``--candidates`` measures the candidate laws tried on the way (on the tuning seeds 7000-7039, not the
+held-out ones) at 1, 3 and 5 steps per hop; ``--figure PATH`` draws one delayed episode instead (distance to
 the goal against time, MDC and its delay-aware law at 1 and 3 control steps per hop; the figure of
 ``docs/baselines.md``).
 """
@@ -28,9 +29,14 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from mdc_baselines.evaluate import make_env, run_episode
-from mdc_baselines.mdc import MDCConfig, MDCController
+import numpy as np
+
+from mdc_baselines.delay import DelayAwareConfig
+from mdc_baselines.evaluate import aggregate, make_env, run_episode
+from mdc_baselines.mdc import MDCConfig, MDCController, time_constant
 from mdc_baselines.shipped import ROOT
+from mdc_env.comms import split_ages
+from mdc_env.core import OBS
 from mdc_training.report import Family
 from mdc_training.robustness import (
     DEGRADED_SHARE,
@@ -121,6 +127,95 @@ def modules_table(cells: Mapping[str, Any], families: Sequence[Family], names: S
     return "\n".join(lines)
 
 
+# -- the candidates ----------------------------------------------------------------------------------------
+#: Seeds the delay-aware law was tuned on (the sweep's held-out seeds start at 2 000 000).
+TUNING_SEEDS = range(7000, 7040)
+
+
+class AgeScaledGains(MDCController):
+    """Candidate: each module's gain bounded by what the age of its information allows, ``k ≤ c / age``
+    (τ_h stretched to ``age / c``), nothing else."""
+
+    def __init__(self, c: float = 0.2) -> None:
+        super().__init__(MDCConfig(delay_aware=DelayAwareConfig(predict_own_motion=False, damping=0.0)))
+        self.c = c
+
+    def delay_corrected(self, observations):
+        observations, scales = super().delay_corrected(observations)
+        for agent, raw in observations.items():
+            obs, ages = split_ages(np.asarray(raw))
+            age = 0.0 if ages is None else float(ages[0])
+            if age > 0.0:
+                tau = time_constant(obs[OBS["hops_to_end_effector"]][0], self.config.tau_end_effector)
+                scales[agent] = min(1.0, self.c * float(tau) / age)
+        return observations, scales
+
+
+class MoveAndWait(MDCController):
+    """Candidate: with own-motion prediction, a module moves one control step, then holds until the
+    information that shows that move has reached it (its information's age)."""
+
+    def __init__(self) -> None:
+        super().__init__(MDCConfig(delay_aware=DelayAwareConfig(damping=0.0)))
+
+    def reset(self, env=None, seed=None) -> None:
+        super().reset(env, seed)
+        self._steps = 0
+
+    def delay_corrected(self, observations):
+        observations, scales = super().delay_corrected(observations)
+        for agent, raw in observations.items():
+            ages = split_ages(np.asarray(raw))[1]
+            lag = 0 if ages is None else int(round(float(ages[0]) / self._control_dt))
+            if lag > 0 and self._steps % (lag + 1):
+                scales[agent] = 0.0
+        self._steps += 1
+        return observations, scales
+
+
+class SharedBudget(MDCController):
+    """Candidate: the final law with one rate budget for the whole chain, every module moving at the
+    slowest module's scale. Shared instantly, which a budget passed along the chain could not be: an upper
+    bound on that candidate."""
+
+    def __init__(self) -> None:
+        super().__init__(MDCConfig(delay_aware=True))
+
+    def delay_corrected(self, observations):
+        observations, scales = super().delay_corrected(observations)
+        slowest = min(scales.values())
+        return observations, dict.fromkeys(scales, slowest)
+
+
+CANDIDATES: dict[str, Any] = {
+    "MDC (the paper's law)": lambda: MDCController(),
+    "own-motion prediction": lambda: MDCController(MDCConfig(delay_aware=DelayAwareConfig(damping=0.0))),
+    "age-scaled gains (k ≤ 0.2 / age)": AgeScaledGains,
+    "move-and-wait (with prediction)": MoveAndWait,
+    "age-scaled damping": lambda: MDCController(MDCConfig(delay_aware=DelayAwareConfig(predict_own_motion=False))),
+    "prediction + damping (the delay-aware law)": lambda: MDCController(MDCConfig(delay_aware=True)),
+    "prediction + damping, one chain-wide budget": SharedBudget,
+}
+
+
+def candidates_table(latencies: Sequence[int] = (1, 3, 5), seeds: Sequence[int] = TUNING_SEEDS) -> str:
+    """Success and median time to goal of every candidate on ``random_reach`` (kinematic, six modules)."""
+    header = "| candidate | " + " | ".join(f"latency {latency}" for latency in latencies) + " |"
+    lines = [header, "|---" + "|---" * len(latencies) + "|"]
+    for name, build in CANDIDATES.items():
+        row = []
+        for latency in latencies:
+            env = make_env("random_reach", {"backend": "kinematic", "comms": {"latency_steps": latency}})
+            try:
+                summary = aggregate([run_episode(env, build(), seed) for seed in seeds])
+            finally:
+                env.close()
+            median = summary["time_to_goal_s_median"]
+            row.append(f"{100 * summary['success_rate']:.0f} %, " + ("—" if median is None else f"{median:.1f} s"))
+        lines.append(f"| {name} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 #: The episode of the figure: the first held-out random_reach seed of the sweep.
 FIGURE_SEED = 2_000_000
 
@@ -168,14 +263,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.delay_aware", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, help="output folder (a sweep there resumes)")
     parser.add_argument("--figure", type=Path, help="draw the one-episode figure to this PNG instead")
+    parser.add_argument(
+        "--candidates", action="store_true", help="print the candidate laws' table (tuning seeds) instead"
+    )
     parser.add_argument("--episodes", type=int, default=30, help="episodes per point")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes")
     args = parser.parse_args(argv)
+    if args.candidates:
+        print(
+            f"random_reach, six modules, seeds {TUNING_SEEDS.start}-{TUNING_SEEDS.stop - 1}: success, median time to goal"
+        )
+        print(candidates_table())
+        return 0
     if args.figure is not None:
         print(f"wrote {write_figure(args.figure)}")
         return 0
     if args.out is None:
-        parser.error("give --out (the sweeps) or --figure (the one-episode figure)")
+        parser.error("give --out (the sweeps), --candidates or --figure (the one-episode figure)")
     if args.episodes < 1 or args.jobs < 1:
         parser.error("--episodes and --jobs must be positive")
     for folder in ("grid", "modules"):
