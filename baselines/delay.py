@@ -10,21 +10,20 @@ and its arm swings hundreds of millimetres round the goal (``docs/baselines.md``
 
 What a module can do about it, with what it has (its own observation, its own joint history):
 
-* **Own-motion prediction.** The stale ^iP_d is the goal in this module's frame *as the frame was when
-  the camera measured it*; the module has turned since. It knows by how much: its own joint angles
-  ``goal_age`` ago, from its own history. ``^iP_d ← R(θ_now)ᵀ · R(θ_then) · ^iP_d`` (``R = Ry·Rx``, the
-  module's rotation). ^iP_a needs no such correction: the end effector is carried by the module, its
-  coordinates in the module's frame do not change when the module turns. This removes the module's
-  own loop delay exactly; the motion of the others since then stays unknown.
-* **Age-scaled damping.** How wrong the stale goal can be is the age times how fast the information
-  changes: ``age · ω`` (rad), with ``ω`` the rate at which the module's rotational goal changed between
-  its last two fresh messages, or (a module that has just started moving sees no change yet) its own
-  joint speed, whichever is larger. The module scales its goal rate by
-  ``1 / (1 + damping · age · ω / max(|θ_goal|, min_goal))``: at full MDC speed while what it knows is
-  nearly still, slower the more its goal may have moved since. ``min_goal`` (rad) makes the damping
-  depend on that drift ``age · ω`` alone for goals below it (most of an episode: 0.8 rad by default),
-  rather than on the drift relative to a small remaining goal, which would stall the slow last
-  approach where MDC is slowest anyway.
+* **Age-scaled damping** (on by default). How far its goal may have moved since its information was
+  measured is the age times how fast that information changes: the *drift* ``age · ω`` (rad), with
+  ``ω`` the rate at which the module's rotational goal changed between its last two fresh messages or
+  (a module that has just started moving sees no change yet) its own joint speed, whichever is larger.
+  The module scales its goal rate by ``1 / (1 + damping · age · ω)``: full MDC speed while what it
+  knows is still, slower the further it may have drifted (with ``damping`` = 25 /rad, to half speed at
+  a drift of 0.04 rad, 2.3°). While the arm moves fast every module's gain ``k_h`` falls, and with it
+  the loop gain ``Σ_h k_h · d_h``; once the arm is nearly still MDC's own gains come back, where its
+  approach is slowest anyway.
+* **Own-motion prediction** (off by default: measured to cost success, ``docs/baselines.md``). The
+  stale ^iP_d is the goal in this module's frame *as the frame was when the camera measured it*; the
+  module has turned since, by an amount it knows from its own history:
+  ``^iP_d ← R(θ_now)ᵀ · R(θ_then) · ^iP_d`` (``R = Ry·Rx``, the module's rotation). ^iP_a needs no such
+  correction: the end effector is carried by the module.
 
 With information of age 0 (comms off, zero latency, the end-effector module always) neither applies
 and the module acts exactly as MDC (bitwise: ``tests/test_delay_aware.py``).
@@ -47,7 +46,7 @@ from mdc_baselines.chain import ChainConfig
 from mdc_env.core import OBS
 from mdc_env.kinematics import module_rotation
 
-__all__ = ["MAX_HISTORY_STEPS", "DelayAwareConfig", "ModuleDelayState", "slowed_for_age"]
+__all__ = ["MAX_HISTORY_STEPS", "DelayAwareConfig", "ModuleDelayState", "slowed_chain"]
 
 #: Own joint angles a module keeps (control steps): a latency longer than this sees the oldest kept.
 MAX_HISTORY_STEPS = 4096
@@ -58,25 +57,20 @@ class DelayAwareConfig:
     """Parameters of the delay-aware law (module docstring); every module uses the same.
 
     ``predict_own_motion``: rotate the stale ^iP_d by the module's own motion since it was measured;
-    ``damping`` (≥ 0): gain of the age-scaled damping (0 = off); ``min_goal`` (rad, > 0): rotational goals
-    below it count as this large in the damping. The defaults were tuned on ``random_reach`` seeds
-    7000-7039 (``python -m benchmarks.delay_aware --candidates``), not on the sweep's held-out seeds; ``own_speed_weight`` (≥ 0): weight of the module's own
-    joint speed as a measure of how fast the chain moves (0 = the messages' rate of change only);
-    ``stop_time_s`` (s, > 0): the chain avoider's speed caps are scaled by
-    ``stop_time_s / (stop_time_s + age)``, ``age`` that of its nearest neighbour's reading, one hop of
-    latency: what a constraint is late by (see :func:`slowed_for_age`).
+    ``damping`` (1/rad, ≥ 0): gain of the age-scaled damping on the drift ``age · ω`` (0 = off);
+    ``own_speed_weight`` (≥ 0): weight of the module's own joint speed as a measure of how fast the chain moves (0 = the messages' rate of change only);
+    The defaults were tuned on ``random_reach`` seeds 7000-7039 (``python -m benchmarks.delay_aware
+    --candidates``), not on the sweep's held-out seeds.
     """
 
-    predict_own_motion: bool = True
-    damping: float = 15.0
-    min_goal: float = 0.8
+    predict_own_motion: bool = False
+    damping: float = 25.0
     own_speed_weight: float = 1.0
-    stop_time_s: float = 0.1
 
     def __post_init__(self) -> None:
         if not isinstance(self.predict_own_motion, (bool, np.bool_)):
             raise TypeError(f"DelayAwareConfig.predict_own_motion must be a bool, got {self.predict_own_motion!r}")
-        checks = (("damping", False), ("min_goal", True), ("own_speed_weight", False), ("stop_time_s", True))
+        checks = (("damping", False), ("own_speed_weight", False))
         for name, positive in checks:
             value = getattr(self, name)
             valid = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
@@ -125,8 +119,7 @@ class ModuleDelayState:
         goal = np.asarray(rotational_goal(obs[OBS["ee_position"]], obs[OBS["goal_position"]]), dtype=float)
         speed = cfg.own_speed_weight * float(np.linalg.norm(obs[OBS["joint_velocities"]]))
         speed = max(speed, self._message_rate(self._step - lag, goal, control_dt))
-        size = max(float(np.linalg.norm(goal)), cfg.min_goal)
-        return obs, 1.0 / (1.0 + cfg.damping * goal_age_s * speed / size)
+        return obs, 1.0 / (1.0 + cfg.damping * goal_age_s * speed)
 
     def _message_rate(self, stamp: int, goal: np.ndarray, control_dt: float) -> float:
         """How fast (rad/s) the rotational goal changed between the last two messages measured at
@@ -140,18 +133,14 @@ class ModuleDelayState:
         return float(np.linalg.norm(new - old)) / ((last - first) * control_dt)
 
 
-def slowed_for_age(chain: ChainConfig, age_s: float, config: DelayAwareConfig, rate_scale: float = 1.0) -> ChainConfig:
-    """The chain avoider's parameters for a module whose neighbour readings are ``age_s`` old and whose
-    goal-rate scale is ``rate_scale`` (:meth:`ModuleDelayState.correct`): its speed caps (``cruise_speed``,
-    ``link_speed``) scaled by ``rate_scale · stop_time_s / (stop_time_s + age_s)``.
+def slowed_chain(chain: ChainConfig, rate_scale: float) -> ChainConfig:
+    """The chain avoider's parameters for a module whose goal-rate scale is ``rate_scale``
+    (:meth:`ModuleDelayState.correct`): its speed caps (``cruise_speed``, ``link_speed``) scaled by it.
 
-    Why the caps: the chain avoider's goal rates are far above its caps (τ_EE is one control period over
-    ``step_gain``), so scaling the rates alone would change nothing; and the caps are sized so that the
-    arm stops inside the sensor shell once a constraint arrives (0.2 s from full speed): a constraint that
-    arrives ``age_s`` late must find the arm slower to leave the same margin. Age 0 and a scale of 1
-    return ``chain`` itself.
+    Why the caps and not the goal rates: the chain avoider's goal rates are far above its caps (τ_EE is
+    one control period over ``step_gain``), so scaling the rates would leave a saturated, delayed loop as
+    it is (measured: more contacts, ``docs/baselines.md``). A scale of 1 returns ``chain`` itself.
     """
-    share = rate_scale * (config.stop_time_s / (config.stop_time_s + age_s) if age_s > 0.0 else 1.0)
-    if share == 1.0:
+    if rate_scale == 1.0:
         return chain
-    return replace(chain, cruise_speed=chain.cruise_speed * share, link_speed=chain.link_speed * share)
+    return replace(chain, cruise_speed=chain.cruise_speed * rate_scale, link_speed=chain.link_speed * rate_scale)

@@ -85,7 +85,7 @@ import gymnasium
 import numpy as np
 
 from mdc_baselines.chain import ChainConfig, Constraint, chain_rates, own_constraint, relay_constraints
-from mdc_baselines.delay import DelayAwareConfig, ModuleDelayState, slowed_for_age
+from mdc_baselines.delay import DelayAwareConfig, ModuleDelayState, slowed_chain
 from mdc_baselines.module_frames import closest_axis_point, relay_request, repel_direction, theta_y_axis
 from mdc_env.comms import split_ages
 from mdc_env.env import OBS, OBS_DIM
@@ -396,7 +396,8 @@ class MDCController:
         ``received`` is the end-effector-side neighbour's message: its constraints in *its* frame and
         its joint angles (eqs. 2-3: this module maps them with its own link length). The message
         sent on is this module's constraints in its own frame and its angles. A failed module neither
-        moves nor relays. ``rate_scale``: see :meth:`goal_rates`.
+        moves nor relays. ``rate_scale``: the delay-aware law's factor, applied to the chain's speed caps
+        (:func:`mdc_baselines.delay.slowed_chain`).
         """
         obs, healthy = _module_observation(obs)
         if not healthy:
@@ -413,16 +414,12 @@ class MDCController:
             held.append(own_constraint(point, float(obs[OBS["obstacle_distance"]][0]), length, cfg.chain.depth))
         lever = max(float(np.linalg.norm(obs[OBS["ee_position"]])), length)
         gain = cfg.chain.step_gain * cfg.tau_end_effector / self._control_dt  # τ_EE = control period / step_gain
-        goal = gain * self.goal_rates(obs)  # the delay-aware scale acts on the caps (slowed_for_age)
+        goal = gain * self.goal_rates(obs)
         if math.cos(float(angles[0])) < 0.0:
             # Past a quarter turn in θx the θy joint turns about Rx(−θx)·ŷ ≈ −ŷ of the module's frame,
             # so eq. 5's θy goal points the wrong way; the chain uses the axis it really has.
             goal[1] = -goal[1]
-        ages = split_ages(obs)[1]
-        chain = cfg.chain
-        if cfg.delay_aware is not None and ages is not None:
-            # The age of the nearest neighbour's reading: one hop of latency, what a constraint is late by.
-            chain = slowed_for_age(chain, float(ages[1]) if ages.shape[0] > 1 else 0.0, cfg.delay_aware, rate_scale)
+        chain = slowed_chain(cfg.chain, rate_scale)  # the delay-aware scale acts on the caps
         rates = chain_rates(
             goal,
             held,

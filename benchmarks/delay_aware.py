@@ -156,7 +156,7 @@ class MoveAndWait(MDCController):
     information that shows that move has reached it (its information's age)."""
 
     def __init__(self) -> None:
-        super().__init__(MDCConfig(delay_aware=DelayAwareConfig(damping=0.0)))
+        super().__init__(MDCConfig(delay_aware=DelayAwareConfig(predict_own_motion=True, damping=0.0)))
 
     def reset(self, env=None, seed=None) -> None:
         super().reset(env, seed)
@@ -174,7 +174,7 @@ class MoveAndWait(MDCController):
 
 
 class SharedBudget(MDCController):
-    """Candidate: the final law with one rate budget for the whole chain, every module moving at the
+    """Candidate: the delay-aware law with one rate budget for the whole chain, every module moving at the
     slowest module's scale. Shared instantly, which a budget passed along the chain could not be: an upper
     bound on that candidate."""
 
@@ -189,12 +189,16 @@ class SharedBudget(MDCController):
 
 CANDIDATES: dict[str, Any] = {
     "MDC (the paper's law)": lambda: MDCController(),
-    "own-motion prediction": lambda: MDCController(MDCConfig(delay_aware=DelayAwareConfig(damping=0.0))),
+    "own-motion prediction": lambda: MDCController(
+        MDCConfig(delay_aware=DelayAwareConfig(predict_own_motion=True, damping=0.0))
+    ),
     "age-scaled gains (k ≤ 0.2 / age)": AgeScaledGains,
     "move-and-wait (with prediction)": MoveAndWait,
-    "age-scaled damping": lambda: MDCController(MDCConfig(delay_aware=DelayAwareConfig(predict_own_motion=False))),
-    "prediction + damping (the delay-aware law)": lambda: MDCController(MDCConfig(delay_aware=True)),
-    "prediction + damping, one chain-wide budget": SharedBudget,
+    "age-scaled damping (the delay-aware law)": lambda: MDCController(MDCConfig(delay_aware=True)),
+    "age-scaled damping + own-motion prediction": lambda: MDCController(
+        MDCConfig(delay_aware=DelayAwareConfig(predict_own_motion=True))
+    ),
+    "age-scaled damping, one chain-wide budget": SharedBudget,
 }
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mdc_baselines.chain import ChainConfig
-from mdc_baselines.delay import MAX_HISTORY_STEPS, DelayAwareConfig, ModuleDelayState, slowed_for_age
+from mdc_baselines.delay import MAX_HISTORY_STEPS, DelayAwareConfig, ModuleDelayState, slowed_chain
 from mdc_baselines.evaluate import aggregate, make_env, run_episode
 from mdc_baselines.mdc import AVOIDANCE_MODES, MDCConfig, MDCController, joint_goal
 from mdc_env.core import OBS, OBS_DIM
@@ -72,7 +72,7 @@ def test_delay_aware_mdc_reaches_where_mdc_swings_at_one_step_per_hop() -> None:
 
 
 def test_own_motion_prediction_turns_the_stale_goal_by_the_modules_own_rotation() -> None:
-    state = ModuleDelayState(DelayAwareConfig(damping=0.0))
+    state = ModuleDelayState(DelayAwareConfig(predict_own_motion=True, damping=0.0))
     obs = np.zeros(OBS_DIM)
     obs[OBS["ee_position"]] = (0.0, 0.0, 0.1)
     obs[OBS["goal_position"]] = (0.05, 0.02, 0.2)
@@ -111,10 +111,10 @@ def test_joint_history_is_bounded() -> None:
     assert len(state._angles) == MAX_HISTORY_STEPS
 
 
-def test_slowed_for_age_scales_the_chain_speed_caps() -> None:
+def test_slowed_chain_scales_the_chain_speed_caps() -> None:
     chain = ChainConfig()
-    assert slowed_for_age(chain, 0.0, DelayAwareConfig()) is chain
-    slow = slowed_for_age(chain, 0.1, DelayAwareConfig(stop_time_s=0.1))
+    assert slowed_chain(chain, 1.0) is chain
+    slow = slowed_chain(chain, 0.5)
     assert slow.link_speed == pytest.approx(chain.link_speed / 2)
     assert slow.cruise_speed == pytest.approx(chain.cruise_speed / 2)
 
@@ -124,9 +124,7 @@ def test_slowed_for_age_scales_the_chain_speed_caps() -> None:
     [
         ({"damping": -1.0}, "damping"),
         ({"damping": float("nan")}, "damping"),
-        ({"min_goal": 0.0}, "min_goal"),
         ({"own_speed_weight": -0.5}, "own_speed_weight"),
-        ({"stop_time_s": 0}, "stop_time_s"),
         ({"predict_own_motion": "yes"}, "predict_own_motion"),
     ],
 )
