@@ -42,11 +42,11 @@ def test_delay_aware_is_bitwise_mdc_with_fresh_information(avoidance: str, comms
         assert a.tobytes() == b.tobytes()
 
 
-@pytest.mark.filterwarnings("ignore:.*relays its own avoidance messages")
 def test_delay_aware_with_broadcast_is_bitwise_mdc_with_fresh_information() -> None:
     kwargs = {"comms": {"latency_steps": 0}}
-    plain = _actions_of_episode(MDCConfig(broadcast=True), kwargs)
-    aware = _actions_of_episode(MDCConfig(broadcast=True, delay_aware=True), kwargs)
+    with pytest.warns(UserWarning, match="relays its own avoidance messages"):  # the broadcast is instant
+        plain = _actions_of_episode(MDCConfig(broadcast=True), kwargs)
+        aware = _actions_of_episode(MDCConfig(broadcast=True, delay_aware=True), kwargs)
     assert all(a.tobytes() == b.tobytes() for a, b in zip(plain, aware, strict=True))
 
 
@@ -151,7 +151,8 @@ def test_mdc_eval_delay_aware_combines_with_avoidance_and_broadcast(capsys) -> N
 
     argv = ["--delay-aware", "--avoidance", "repel", "--broadcast", "--scenario", "random_reach"]
     argv += ["--episodes", "2", "--env-kwargs", "backend=kinematic", 'comms={"latency_steps": 1}']
-    results = evaluate_command(argv, out=lambda line: None)
+    with pytest.warns(UserWarning, match="relays its own avoidance messages"):  # the broadcast is instant
+        results = evaluate_command(argv, out=lambda line: None)
     assert [r.policy for r in results] == ["mdc[broadcast=True, delay_aware]"] * 2
 
 
