@@ -381,20 +381,22 @@ def table(cells: Mapping[str, Any], families: Sequence[Family], controllers: Seq
     return "\n".join(lines)
 
 
-def versus_mdc(cells: Mapping[str, Any], family: str, controller: str, metric: str = "success_rate") -> str:
-    """A markdown table of ``controller`` against MDC at every sweep point of ``family``, each point marked
-    where ``controller`` is worse; empty when either has no cells there."""
+def versus_mdc(
+    cells: Mapping[str, Any], family: str, controller: str, metric: str = "success_rate", reference: str = "MDC"
+) -> str:
+    """A markdown table of ``controller`` against ``reference`` (MDC unless told) at every sweep point of
+    ``family``, each point marked where ``controller`` is worse; empty when either has no cells there."""
     rows = []
     for point in conditions():
         ours = cells.get(f"{family}|{controller}|{point.key}")
-        mdc = cells.get(f"{family}|MDC|{point.key}")
-        if ours is None or mdc is None or ours[metric] is None or mdc[metric] is None:
+        theirs = cells.get(f"{family}|{reference}|{point.key}")
+        if ours is None or theirs is None or ours[metric] is None or theirs[metric] is None:
             continue
-        verdict = "**worse**" if ours[metric] < mdc[metric] else "at least as good"
-        rows.append(f"| {point.key} | {_fmt_rate(ours[metric])} | {_fmt_rate(mdc[metric])} | {verdict} |")
+        verdict = "**worse**" if ours[metric] < theirs[metric] else "at least as good"
+        rows.append(f"| {point.key} | {_fmt_rate(ours[metric])} | {_fmt_rate(theirs[metric])} | {verdict} |")
     if not rows:
         return ""
-    return "\n".join([f"| point | {controller} | MDC | |", "|---|---|---|---|", *rows])
+    return "\n".join([f"| point | {controller} | {reference} | |", "|---|---|---|---|", *rows])
 
 
 def plot_family(cells: Mapping[str, Any], family: Family, controllers: Sequence[RobustController], path: Path) -> Path:
@@ -447,10 +449,15 @@ def write_outputs(
         + "\n"
     )
     for controller in controllers:
-        if controller.observe_age:  # trained for the real chain: is it at least as good as MDC everywhere?
-            comparison = versus_mdc(cells, "random_reach", controller.label)
+        if not controller.observe_age:
+            continue
+        # Made for the real chain: is it at least as good as MDC everywhere, and the hand-coded law as good
+        # as the best learned policy for it?
+        references = ["MDC"] + (["ppo_shared_random_reach_dr"] if controller.policy == "mdc" else [])
+        for reference in references:
+            comparison = versus_mdc(cells, "random_reach", controller.label, reference=reference)
             if comparison:
-                text += f"\n## {controller.label} against MDC on random_reach, point by point\n\n{comparison}\n"
+                text += f"\n## {controller.label} against {reference} on random_reach, point by point\n\n{comparison}\n"
     (out / "robustness.md").write_text(text)
     return [*written, out / "robustness.md"]
 
