@@ -164,3 +164,16 @@ def test_mdc_eval_refuses_delay_aware_for_a_policy_that_is_not_mdc(capsys) -> No
     assert raised.value.code == 2
     error = capsys.readouterr().err.strip().splitlines()[-1]
     assert error == "mdc-eval: error: --delay-aware is an MDC option; it does nothing with --policy dls"
+
+
+def test_the_comparison_report_runs_the_delay_aware_law_on_request(tmp_path) -> None:
+    from mdc_training import report
+
+    family = next(f for f in report.default_families(2) if f.key == "random_reach")
+    result = report.build_report(
+        tmp_path, [], [family], "kinematic", log=lambda _: None, extra_controllers=[report.MDC_DELAY_AWARE]
+    )
+    rows = result["families"][0]["rows"]
+    # On the ideal link the law is MDC, episode by episode.
+    assert rows["MDC delay-aware"]["success_rate"] == rows["MDC"]["success_rate"]
+    assert rows["MDC delay-aware"]["median_time_to_goal_s"] == rows["MDC"]["median_time_to_goal_s"]

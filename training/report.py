@@ -333,6 +333,9 @@ class Controller:
 
 MDC = Controller("MDC", "mdc")
 MDC_CHAIN = Controller("MDC chain", "mdc", MDCConfig(avoidance="chain"), obstacle_benchmark_only=True)
+#: The delay-aware law (``--delay-aware``): MDC bitwise on the ideal link, for families with latency. It reads
+#: the ages of its information, so it observes them.
+MDC_DELAY_AWARE = Controller("MDC delay-aware", "mdc", MDCConfig(delay_aware=True), {"comms": {"observe_age": True}})
 PLANNER = Controller("planner", "planner", obstacle_benchmark_only=True)
 DLS = Controller("DLS", "dls")
 RANDOM = Controller("random", "random")
@@ -458,11 +461,14 @@ def parse_group_option(text: str) -> SeedGroup:
     return load_group(name.strip(), spec.strip())
 
 
-def _controllers(models: Sequence[str], groups: Sequence[SeedGroup]) -> list[Controller]:
-    """Every controller, MDC first (the reference of every row), the chain and the planner next, groups last."""
+def _controllers(
+    models: Sequence[str], groups: Sequence[SeedGroup], extra: Sequence[Controller] = ()
+) -> list[Controller]:
+    """Every controller, MDC first (the reference of every row), the chain and the planner next, then
+    ``extra`` (e.g. :data:`MDC_DELAY_AWARE`), groups last."""
     shipped = [Controller(Path(m).stem, m, env_kwargs=model_env_kwargs(m)) for m in models]
     runs = [c for group in groups for c in group.controllers()]
-    controllers = [MDC, MDC_CHAIN, PLANNER, *shipped, DLS, RANDOM, *runs]
+    controllers = [MDC, MDC_CHAIN, PLANNER, *extra, *shipped, DLS, RANDOM, *runs]
     labels = [c.label for c in controllers]
     repeated = sorted({label for label in labels if labels.count(label) > 1})
     if repeated:
@@ -1039,6 +1045,7 @@ def build_report(
     ablation: Sequence[str] | None = None,
     bootstrap_reps: int = statistics.DEFAULT_REPS,
     bootstrap_seed: int = statistics.DEFAULT_SEED,
+    extra_controllers: Sequence[Controller] = (),
 ) -> dict[str, Any]:
     """Run every controller on every family, write ``report.md``, ``report.json`` and the figures into ``out``.
 
@@ -1054,7 +1061,7 @@ def build_report(
         raise ValueError(f"two groups are named {next(n for n in names if names.count(n) > 1)!r}")
     pairs = ablation_pairs(groups, ablation)
     log = log or (lambda line: print(line, flush=True))
-    controllers = _controllers(models, groups)
+    controllers = _controllers(models, groups, extra_controllers)
     start = time.perf_counter()
     pool = _pool(jobs)
     try:
@@ -1312,6 +1319,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--ablation", nargs=2, metavar=("WITH", "WITHOUT"), help="groups of the messages ablation")
     parser.add_argument("--bootstrap-reps", type=int, default=statistics.DEFAULT_REPS, help="resamples per interval")
     parser.add_argument("--bootstrap-seed", type=int, default=statistics.DEFAULT_SEED, help="seed of the bootstrap")
+    parser.add_argument(
+        "--delay-aware", action="store_true", help="also evaluate MDC's delay-aware law (mdc_baselines.delay)"
+    )
     args = parser.parse_args(argv)
     try:
         for name in ("episodes", "jobs", "bootstrap_reps"):
@@ -1354,6 +1364,7 @@ def _build_from_args(
         ablation=args.ablation,
         bootstrap_reps=args.bootstrap_reps,
         bootstrap_seed=args.bootstrap_seed,
+        extra_controllers=[MDC_DELAY_AWARE] if args.delay_aware else [],
     )
 
 
