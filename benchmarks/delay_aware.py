@@ -11,8 +11,9 @@ Two sweeps, each resumable (``--out/grid/robustness.json``, ``--out/modules/robu
 * **grid**: every latency of 0-5 control steps per hop with every dropout of 0-30 % on ``random_reach``,
   for the best hand-coded law under latency (MDC delay-aware) and the best learned one
   (``ppo_shared_random_reach_dr``);
-* **modules**: latency 0-5 on ``random_reach`` with 4, 9 and 12 modules, for MDC, MDC delay-aware and
-  ``ppo_shared_random_reach_dr`` (trained on six: zero-shot there).
+* **modules**: latency 0-5 on ``random_reach`` and with random failures at 4, 9 and 12 modules, for MDC,
+  MDC delay-aware and ``ppo_shared_random_reach_dr`` (trained on six: zero-shot there); and latency 0-3 on
+  ``blocking_bars`` at those counts for the chain avoider and its delay-aware law (``--out/obstacles/``).
 
 ``--out/delay_aware.md`` has both tables and, per row, the share of the controller's ideal success at
 every point, against the goal of 90 %. ``--candidates`` measures the candidate laws tried on the way (on the tuning seeds 7000-7039, not the
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +40,7 @@ from mdc_baselines.shipped import ROOT
 from mdc_env.comms import split_ages
 from mdc_env.core import OBS
 from mdc_training.report import Family
+from mdc_training.report import default_families as report_families
 from mdc_training.robustness import (
     DEGRADED_SHARE,
     Condition,
@@ -51,6 +54,8 @@ from mdc_training.robustness import (
 LATENCIES = (0, 1, 2, 3, 4, 5)
 DROPOUTS = (0.0, 0.1, 0.2, 0.3)
 MODULE_COUNTS = (4, 9, 12)
+#: Latencies of the obstacle rows: the goal there is stated up to three steps per hop.
+OBSTACLE_LATENCIES = (0, 1, 2, 3)
 
 
 def controllers(families: Sequence[str]) -> list[RobustController]:
@@ -67,25 +72,37 @@ def controllers(families: Sequence[str]) -> list[RobustController]:
     ]
 
 
-def module_families(episodes: int) -> list[Family]:
-    """``random_reach`` (the sweep's held-out seeds) with each of :data:`MODULE_COUNTS` modules."""
-    reach = next(f for f in default_families(episodes) if f.key == "random_reach")
+def module_families(base: str, episodes: int) -> list[Family]:
+    """The comparison report's family ``base`` (its held-out seeds; ``random_failure`` with its failures)
+    with each of :data:`MODULE_COUNTS` modules."""
+    family = next(f for f in report_families(episodes) if f.key == base)
     return [
-        Family(
-            f"random_reach_{n}_modules",
-            f"random_reach, {n} modules",
-            "random_reach",
-            episodes,
-            seed=reach.seed,
-            env_kwargs={"num_modules": n},
-        )  # fmt: skip
+        replace(family, key=f"{base}_{n}_modules", title=f"{family.title}, {n} modules", env_kwargs={"num_modules": n})
         for n in MODULE_COUNTS
     ]
 
 
-def _rate(cells: Mapping[str, Any], family: str, controller: str, point: Condition) -> float | None:
+def chain_controllers(families: Sequence[str]) -> list[RobustController]:
+    """The chain avoider and its delay-aware law, their constraints over the links (as in the sweep)."""
+    hops = {"neighbour_hops": 5}
+    return [
+        RobustController("MDC chain", "mdc", MDCConfig(avoidance="chain"), hops, families=tuple(families)),
+        RobustController(
+            "MDC chain delay-aware",
+            "mdc",
+            MDCConfig(avoidance="chain", delay_aware=True),
+            hops,
+            families=tuple(families),
+            observe_age=True,
+        ),  # fmt: skip
+    ]
+
+
+def _rate(
+    cells: Mapping[str, Any], family: str, controller: str, point: Condition, metric: str = "success_rate"
+) -> float | None:
     cell = cells.get(f"{family}|{controller}|{point.key}")
-    return None if cell is None else cell["success_rate"]
+    return None if cell is None else cell[metric]
 
 
 def _cell_text(rate: float | None, ideal: float | None) -> str:
@@ -113,16 +130,22 @@ def grid_table(cells: Mapping[str, Any], names: Sequence[str]) -> str:
     return "\n\n".join(out)
 
 
-def modules_table(cells: Mapping[str, Any], families: Sequence[Family], names: Sequence[str]) -> str:
-    """Success per module count and controller (rows) at each latency (columns), with its share of the ideal."""
-    lines = ["| modules | controller | " + " | ".join(f"latency {latency}" for latency in LATENCIES) + " |"]
-    lines.append("|---|---" + "|---" * len(LATENCIES) + "|")
+def modules_table(
+    cells: Mapping[str, Any],
+    families: Sequence[Family],
+    names: Sequence[str],
+    latencies: Sequence[int] = LATENCIES,
+    metric: str = "success_rate",
+) -> str:
+    """``metric`` per module count and controller (rows) at each latency (columns), with its share of the ideal."""
+    lines = ["| modules | controller | " + " | ".join(f"latency {latency}" for latency in latencies) + " |"]
+    lines.append("|---|---" + "|---" * len(latencies) + "|")
     for family in families:
         count = family.env_kwargs["num_modules"]
         for name in names:
-            ideal = _rate(cells, family.key, name, Condition("latency", 0))
-            row = [_cell_text(_rate(cells, family.key, name, Condition("latency", latency)), ideal)
-                   for latency in LATENCIES]  # fmt: skip
+            ideal = _rate(cells, family.key, name, Condition("latency", 0), metric)
+            row = [_cell_text(_rate(cells, family.key, name, Condition("latency", latency), metric), ideal)
+                   for latency in latencies]  # fmt: skip
             lines.append(f"| {count} | {name} | " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -286,16 +309,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("give --out (the sweeps), --candidates or --figure (the one-episode figure)")
     if args.episodes < 1 or args.jobs < 1:
         parser.error("--episodes and --jobs must be positive")
-    for folder in ("grid", "modules"):
+    for folder in ("grid", "modules", "obstacles"):
         (args.out / folder).mkdir(parents=True, exist_ok=True)
     reach = [f for f in default_families(args.episodes) if f.key == "random_reach"]
     grid_controllers = controllers(["random_reach"])[1:]
     grid = sweep(reach, grid_controllers, grid_conditions(LATENCIES, DROPOUTS), "kinematic", args.out / "grid",
                  jobs=args.jobs)  # fmt: skip
-    families = module_families(args.episodes)
-    module_controllers = controllers([f.key for f in families])
+    reach_families = module_families("random_reach", args.episodes)
+    failure_families = module_families("random_failure", args.episodes)
+    obstacle_families = module_families("blocking_bars", args.episodes)
+    module_controllers = controllers([f.key for f in reach_families + failure_families])
+    obstacle_controllers = chain_controllers([f.key for f in obstacle_families])
     latency_points = [Condition("latency", latency) for latency in LATENCIES]
-    modules = sweep(families, module_controllers, latency_points, "kinematic", args.out / "modules", jobs=args.jobs)
+    modules = sweep(reach_families + failure_families, module_controllers, latency_points, "kinematic",
+                    args.out / "modules", jobs=args.jobs)  # fmt: skip
+    obstacle_points = [Condition("latency", latency) for latency in OBSTACLE_LATENCIES]
+    obstacles = sweep(obstacle_families, obstacle_controllers, obstacle_points, "kinematic", args.out / "obstacles",
+                      jobs=args.jobs)  # fmt: skip
     command = "python -m benchmarks.delay_aware " + " ".join(sys.argv[1:] if argv is None else argv)
     text = (
         "# The delay-aware MDC: latency × dropout, and other module counts\n\n"
@@ -304,8 +334,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"of the controller's own ideal success (latency 0, no dropout); ✗ where it is below "
         f"{DEGRADED_SHARE:.0%}, the goal.\n\n## Latency (control steps per hop) × dropout, 6 modules\n\n"
         + grid_table(grid, [c.label for c in grid_controllers])
-        + "\n\n## Other module counts (no dropout)\n\n"
-        + modules_table(modules, families, [c.label for c in module_controllers])
+        + "\n\n## Other module counts (no dropout)\n\n### random_reach\n\n"
+        + modules_table(modules, reach_families, [c.label for c in module_controllers])
+        + "\n\n### random_reach, one random module fails at 0-5 s\n\n"
+        + modules_table(modules, failure_families, [c.label for c in module_controllers])
+        + "\n\n### blocking_bars, success without contact (0.05 s steps; not planner-verified at these counts)\n\n"
+        + modules_table(
+            obstacles,
+            obstacle_families,
+            [c.label for c in obstacle_controllers],
+            OBSTACLE_LATENCIES,
+            "success_without_contact_rate",
+        )  # fmt: skip
         + "\n"
     )
     (args.out / "delay_aware.md").write_text(text)
