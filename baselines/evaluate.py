@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from mdc_baselines.cli import HelpFormatter
+from mdc_baselines.delay import DelayAwareConfig
 from mdc_baselines.legacy_names import legacy_custom_objects
 from mdc_baselines.mdc import AVOIDANCE_MODES, MDCConfig, MDCController
 from mdc_baselines.plotting import (
@@ -815,6 +816,7 @@ _MDC_OPTIONS = (
     ("broadcast_depth", "broadcast_depth", "--broadcast-depth"),
     ("tau_ee", "tau_end_effector", "--tau-ee"),
     ("tau_growth", "tau_growth", "--tau-growth"),
+    ("delay_aware", "delay_aware", "--delay-aware"),
 )
 
 
@@ -848,6 +850,13 @@ def _add_mdc_options(parser: argparse.ArgumentParser) -> None:
         metavar="FACTOR",
         help=f"τ factor per hop towards the base (default: {defaults.tau_growth})",
     )
+    group.add_argument(
+        "--delay-aware",
+        action="store_true",
+        default=None,
+        help="the delay-aware module law for a chain with latency (mdc_baselines.delay; with any --avoidance "
+        "and --broadcast); with fresh information it is the paper's MDC",
+    )
 
 
 def _mdc_config(parser: argparse.ArgumentParser, args: argparse.Namespace) -> MDCConfig | None:
@@ -876,7 +885,7 @@ def mdc_label(config: MDCConfig) -> str:
     # Field by field, not asdict: a nested config (chain) compares as itself, not as a dict.
     values = {f.name: getattr(config, f.name) for f in fields(config)}
     changed = [
-        f"{k}={v}"
+        "delay_aware" if k == "delay_aware" and v == DelayAwareConfig() else f"{k}={v}"
         for k, v in values.items()
         if v != getattr(default, k) and not (k.startswith("broadcast_") and not config.broadcast)
     ]
@@ -1063,23 +1072,53 @@ def _changed_episodes(
     episodes from the same seeds, and those were never verified. ``None`` when the
     fingerprint function (``mdc_baselines.solvable``) is not available.
     """
+    drawn = episode_fingerprints(scenario, env_kwargs, [seed for seed in seeds if seed in fingerprints])
+    if drawn is None:
+        return None
+    return [seed for seed, fingerprint in drawn if fingerprint != fingerprints[seed]]
+
+
+def episode_fingerprints(
+    scenario: str, env_kwargs: Mapping[str, Any], seeds: Sequence[int]
+) -> Iterator[tuple[int, str]] | None:
+    """``(seed, fingerprint)`` of the episode (start pose, goal, obstacles) each seed draws, lazily; ``None``
+    when the fingerprint function (``mdc_baselines.solvable``) is not available."""
     try:
         from mdc_baselines.solvable import episode_fingerprint
     except ImportError:
         return None
-    # Sampling does not depend on the physics: a kinematic env draws the same episodes, cheaply.
-    kwargs = {k: v for k, v in env_kwargs.items() if k != "render_mode"}
-    probe = make_env(scenario, {**kwargs, "backend": "kinematic"})
-    try:
-        changed = []
-        for seed in seeds:
-            if seed in fingerprints:
+
+    def draw() -> Iterator[tuple[int, str]]:
+        # Sampling does not depend on the physics: a kinematic env draws the same episodes, cheaply.
+        kwargs = {k: v for k, v in env_kwargs.items() if k != "render_mode"}
+        probe = make_env(scenario, {**kwargs, "backend": "kinematic"})
+        try:
+            for seed in seeds:
                 probe.reset(seed=seed)
-                if episode_fingerprint(probe.episode) != fingerprints[seed]:
-                    changed.append(seed)
-        return changed
-    finally:
-        probe.close()
+                yield seed, episode_fingerprint(probe.episode)
+        finally:
+            probe.close()
+
+    return draw()
+
+
+def same_episode_note(scenario: str, env_kwargs: Mapping[str, Any], seeds: Sequence[int]) -> str | None:
+    """A note when every seed of a run draws one and the same episode (the paper's scenarios are fixed): a
+    deterministic policy then repeats it, and the episodes' figures are alike. None otherwise."""
+    drawn = episode_fingerprints(scenario, env_kwargs, seeds) if len(seeds) > 1 else None
+    if drawn is None:
+        return None
+    first = None
+    for _, fingerprint in drawn:
+        first = fingerprint if first is None else first
+        if fingerprint != first:
+            drawn.close()
+            return None
+    return (
+        f"note: {scenario} draws the same episode (start pose, goal, obstacles) for every seed, so a "
+        f"deterministic policy runs it {len(seeds)} times alike; random_reach, random_obstacles and "
+        "blocking_bars draw a new one per seed"
+    )
 
 
 def _check_seeds_file_episodes(
@@ -1268,6 +1307,9 @@ def evaluate_command(argv: Sequence[str] | None = None, out: Callable[[str], Non
     meta = _meta(argv, args, label, seeds, env, env_kwargs)
     if args.seeds_file is not None:
         meta["seeds_file_episodes_checked"] = checked
+    note = same_episode_note(args.scenario, env_kwargs, seeds)
+    if note is not None:
+        out(note)
     results = _run(args, env, policy, label, seeds, meta)
     if len(results) <= 10:
         for result in results:

@@ -22,7 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mdc_env import bounds, core, messages
-from mdc_env.comms import CommsConfig, noise_generator, parse_comms
+from mdc_env.comms import CommsConfig, check_fits_episode, noise_generator, parse_comms
 from mdc_env.comms import observation_space as comms_observation_space
 from mdc_env.core import BatchObstacles
 from mdc_env.obstacles import Obstacle
@@ -119,7 +119,7 @@ class BatchedArmEnv:
             raise TypeError(f"terminate_on_contact must be a bool, got {terminate_on_contact!r}")
         self.terminate_on_contact = bool(terminate_on_contact)
         self.neighbour_hops = messages.check_neighbour_hops(neighbour_hops)
-        self.comms = parse_comms(comms)
+        self.comms = check_fits_episode(parse_comms(comms), self.max_cycles)
         self.sensors = parse_sensors(sensors)
         self.reward_weights = check_reward_weights(reward_weights)
         #: What the observation space is sized for, as :attr:`ModularArmEnv.observation_limits`.

@@ -61,6 +61,8 @@ __all__ = [
     "Condition",
     "RobustController",
     "conditions",
+    "grid_conditions",
+    "model_controller",
     "default_controllers",
     "default_families",
     "degradation_level",
@@ -92,14 +94,18 @@ class Condition:
 
     factor: str
     level: float
+    with_dropout: float = 0.0  # a second factor at the same point (the latency × dropout grid)
 
     @property
     def ideal(self) -> bool:
-        return self.level == 0
+        return self.level == 0 and self.with_dropout == 0
 
     @property
     def key(self) -> str:
-        return "ideal" if self.ideal else f"{self.factor}={self.level:g}"
+        if self.ideal:
+            return "ideal"
+        own = f"{self.factor}={self.level:g}"
+        return own if self.with_dropout == 0 else f"{own},dropout={self.with_dropout:g}"
 
     def env_kwargs(self, observe_age: bool) -> dict[str, Any]:
         """The env arguments of this point. The ideal arm has every model off, except for a controller
@@ -112,10 +118,17 @@ class Condition:
             link = {**link, "dropout": float(self.level), "observe_age": observe_age}
         elif self.factor not in FACTORS:
             raise ValueError(f"unknown factor {self.factor!r} (known: {', '.join(FACTORS)})")
+        if self.with_dropout:
+            link = {**link, "dropout": float(self.with_dropout), "observe_age": observe_age}
         kwargs: dict[str, Any] = {"comms": link} if link else {}
         if self.factor == "camera_noise" and not self.ideal:
             kwargs["sensors"] = {"camera": camera_with_noise(self.level)}
         return kwargs
+
+
+def grid_conditions(latencies: Sequence[int], dropouts: Sequence[float]) -> list[Condition]:
+    """Every (latency, dropout) pair as one sweep point each, the ideal arm once."""
+    return [Condition("latency", latency, with_dropout=p) for latency in latencies for p in dropouts]
 
 
 def conditions(factors: Mapping[str, Sequence[float]] = FACTORS) -> list[Condition]:
@@ -153,7 +166,7 @@ REACH_FAMILIES = ("random_reach", "random_failure")
 ALL_FAMILIES = (*REACH_FAMILIES, "blocking_bars_verified")
 
 
-def _model_controller(label: str, model: Path, families: tuple[str, ...]) -> RobustController:
+def model_controller(label: str, model: Path, families: tuple[str, ...]) -> RobustController:
     """A shipped model with its card's env arguments; it observes ages if it was trained with them."""
     env_kwargs = model_env_kwargs(model)
     comms = env_kwargs.get("comms")
@@ -178,14 +191,26 @@ def default_controllers(root: Path = ROOT) -> list[RobustController]:
             {"neighbour_hops": 5},
             families=("blocking_bars_verified",),
         ),
+        # The delay-aware law reads the ages of its information: it observes them.
+        RobustController(
+            "MDC delay-aware", "mdc", MDCConfig(delay_aware=True), families=ALL_FAMILIES, observe_age=True
+        ),
+        RobustController(
+            "MDC chain delay-aware",
+            "mdc",
+            MDCConfig(avoidance="chain", delay_aware=True),
+            {"neighbour_hops": 5},
+            families=("blocking_bars_verified",),
+            observe_age=True,
+        ),
         RobustController("DLS", "dls-observations", families=ALL_FAMILIES),
-        _model_controller("ppo_shared_random_reach", models / "ppo_shared_random_reach.zip", REACH_FAMILIES),
+        model_controller("ppo_shared_random_reach", models / "ppo_shared_random_reach.zip", REACH_FAMILIES),
     ]
     randomised = models / "ppo_shared_random_reach_dr.zip"
     if randomised.is_file():
-        controllers.append(_model_controller("ppo_shared_random_reach_dr", randomised, REACH_FAMILIES))
+        controllers.append(model_controller("ppo_shared_random_reach_dr", randomised, REACH_FAMILIES))
     avoid = _median_seed_model(models / "ppo_shared_avoid")
-    controllers.append(_model_controller(f"ppo_shared_avoid/{avoid.stem}", avoid, ("blocking_bars_verified",)))
+    controllers.append(model_controller(f"ppo_shared_avoid/{avoid.stem}", avoid, ("blocking_bars_verified",)))
     return controllers
 
 
@@ -356,20 +381,22 @@ def table(cells: Mapping[str, Any], families: Sequence[Family], controllers: Seq
     return "\n".join(lines)
 
 
-def versus_mdc(cells: Mapping[str, Any], family: str, controller: str, metric: str = "success_rate") -> str:
-    """A markdown table of ``controller`` against MDC at every sweep point of ``family``, each point marked
-    where ``controller`` is worse; empty when either has no cells there."""
+def versus_mdc(
+    cells: Mapping[str, Any], family: str, controller: str, metric: str = "success_rate", reference: str = "MDC"
+) -> str:
+    """A markdown table of ``controller`` against ``reference`` (MDC unless told) at every sweep point of
+    ``family``, each point marked where ``controller`` is worse; empty when either has no cells there."""
     rows = []
     for point in conditions():
         ours = cells.get(f"{family}|{controller}|{point.key}")
-        mdc = cells.get(f"{family}|MDC|{point.key}")
-        if ours is None or mdc is None or ours[metric] is None or mdc[metric] is None:
+        theirs = cells.get(f"{family}|{reference}|{point.key}")
+        if ours is None or theirs is None or ours[metric] is None or theirs[metric] is None:
             continue
-        verdict = "**worse**" if ours[metric] < mdc[metric] else "at least as good"
-        rows.append(f"| {point.key} | {_fmt_rate(ours[metric])} | {_fmt_rate(mdc[metric])} | {verdict} |")
+        verdict = "**worse**" if ours[metric] < theirs[metric] else "at least as good"
+        rows.append(f"| {point.key} | {_fmt_rate(ours[metric])} | {_fmt_rate(theirs[metric])} | {verdict} |")
     if not rows:
         return ""
-    return "\n".join([f"| point | {controller} | MDC | |", "|---|---|---|---|", *rows])
+    return "\n".join([f"| point | {controller} | {reference} | |", "|---|---|---|---|", *rows])
 
 
 def plot_family(cells: Mapping[str, Any], family: Family, controllers: Sequence[RobustController], path: Path) -> Path:
@@ -422,10 +449,15 @@ def write_outputs(
         + "\n"
     )
     for controller in controllers:
-        if controller.observe_age:  # trained for the real chain: is it at least as good as MDC everywhere?
-            comparison = versus_mdc(cells, "random_reach", controller.label)
+        if not controller.observe_age:
+            continue
+        # Made for the real chain: is it at least as good as MDC everywhere, and the hand-coded law as good
+        # as the best learned policy for it?
+        references = ["MDC"] + (["ppo_shared_random_reach_dr"] if controller.policy == "mdc" else [])
+        for reference in references:
+            comparison = versus_mdc(cells, "random_reach", controller.label, reference=reference)
             if comparison:
-                text += f"\n## {controller.label} against MDC on random_reach, point by point\n\n{comparison}\n"
+                text += f"\n## {controller.label} against {reference} on random_reach, point by point\n\n{comparison}\n"
     (out / "robustness.md").write_text(text)
     return [*written, out / "robustness.md"]
 
