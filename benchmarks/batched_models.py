@@ -21,7 +21,7 @@ import numpy as np
 
 import mdc_env
 from benchmarks._timing import interleaved, per_unit, print_machine
-from mdc_env.vector import BatchedArmEnv
+from benchmarks.kinematic_vs_pybullet import batch_case
 
 SCENARIO = "random_obstacles"
 #: The models and options every "models on" case runs with.
@@ -55,29 +55,11 @@ def single_case(backend: str, options: dict[str, Any], steps: int):
     return run
 
 
-def batch_case(batch: int, options: dict[str, Any], steps: int):
-    """Seconds per module-step of a :class:`BatchedArmEnv` of ``batch`` arms."""
-    env = BatchedArmEnv(batch, SCENARIO, seed=0, control_dt=0.1, **options)
-    env.reset()
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, (steps, batch, env.num_modules, 2))
-
-    def run() -> float:
-        def work() -> int:
-            for act in actions:
-                env.step(act)
-            return steps * batch * env.num_modules
-
-        return per_unit(work)
-
-    return run
-
-
 def measure(options: dict[str, Any], batches: list[int], rounds: int) -> dict[str, float]:
     """Module-steps per second of every case with ``options``, interleaved."""
     cases = {"pybullet": single_case("pybullet", options, 40), "kinematic": single_case("kinematic", options, 40)}
     for b in batches:
-        cases[f"batch {b}"] = batch_case(b, options, max(4, 2048 // b))
+        cases[f"batch {b}"] = batch_case(SCENARIO, b, max(4, 2048 // b), **options)
     return {name: 1.0 / seconds for name, seconds in interleaved(cases, rounds=rounds).items()}
 
 

@@ -16,6 +16,7 @@ Run: ``python -m benchmarks.kinematic_vs_pybullet`` (≈ 30 s).
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 
@@ -48,8 +49,9 @@ def single_case(scenario: str, backend: str, steps: int):
     return run
 
 
-def batch_case(scenario: str, batch: int, steps: int):
-    env = BatchedArmEnv(batch, scenario, seed=0, control_dt=0.1)
+def batch_case(scenario: str, batch: int, steps: int, **options: Any):
+    """Seconds per module-step of a :class:`BatchedArmEnv` of ``batch`` arms with the env ``options``."""
+    env = BatchedArmEnv(batch, scenario, seed=0, control_dt=0.1, **options)
     env.reset()
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (steps, batch, env.num_modules, 2))
