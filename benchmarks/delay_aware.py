@@ -56,6 +56,8 @@ DROPOUTS = (0.0, 0.1, 0.2, 0.3)
 MODULE_COUNTS = (4, 9, 12)
 #: Latencies of the obstacle rows: the goal there is stated up to three steps per hop.
 OBSTACLE_LATENCIES = (0, 1, 2, 3)
+#: The share of its ideal contact-free success the chain avoider should keep there.
+OBSTACLE_GOAL = 0.8
 
 
 def controllers(families: Sequence[str]) -> list[RobustController]:
@@ -105,13 +107,13 @@ def _rate(
     return None if cell is None else cell[metric]
 
 
-def _cell_text(rate: float | None, ideal: float | None) -> str:
+def _cell_text(rate: float | None, ideal: float | None, goal: float = DEGRADED_SHARE) -> str:
     if rate is None:
         return "—"
     text = f"{100 * rate:.0f} %"
     if ideal:
         share = rate / ideal
-        text += f" ({100 * share:.0f} %{'' if share >= DEGRADED_SHARE else ' ✗'})"
+        text += f" ({100 * share:.0f} %{'' if share >= goal else ' ✗'})"
     return text
 
 
@@ -136,6 +138,7 @@ def modules_table(
     names: Sequence[str],
     latencies: Sequence[int] = LATENCIES,
     metric: str = "success_rate",
+    goal: float = DEGRADED_SHARE,
 ) -> str:
     """``metric`` per module count and controller (rows) at each latency (columns), with its share of the ideal."""
     lines = ["| modules | controller | " + " | ".join(f"latency {latency}" for latency in latencies) + " |"]
@@ -144,7 +147,7 @@ def modules_table(
         count = family.env_kwargs["num_modules"]
         for name in names:
             ideal = _rate(cells, family.key, name, Condition("latency", 0), metric)
-            row = [_cell_text(_rate(cells, family.key, name, Condition("latency", latency), metric), ideal)
+            row = [_cell_text(_rate(cells, family.key, name, Condition("latency", latency), metric), ideal, goal)
                    for latency in latencies]  # fmt: skip
             lines.append(f"| {count} | {name} | " + " | ".join(row) + " |")
     return "\n".join(lines)
@@ -339,13 +342,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         + "\n\n### random_reach, one random module fails at 0-5 s\n\n"
         + modules_table(modules, failure_families, [c.label for c in module_controllers])
         + "\n\n### blocking_bars, success without contact (0.05 s steps; not planner-verified at these counts)\n\n"
+        + f"Here ✗ marks a share below {OBSTACLE_GOAL:.0%}, the goal on obstacles.\n\n"
         + modules_table(
             obstacles,
             obstacle_families,
             [c.label for c in obstacle_controllers],
             OBSTACLE_LATENCIES,
             "success_without_contact_rate",
-        )  # fmt: skip
+            OBSTACLE_GOAL,
+        )
         + "\n"
     )
     (args.out / "delay_aware.md").write_text(text)
