@@ -89,6 +89,11 @@ class _Package(types.ModuleType):
             return
         super().__setattr__(name, value)
 
+    def __reduce__(self) -> tuple[Any, tuple[str]]:
+        # Pickled by name, as any module is: (cloud)pickle finds its module reducer by exact type, which
+        # this subclass is not, and Ray's cloudpickle pickles env creators that refer to `mdc_env`.
+        return importlib.import_module, (self.__name__,)
+
 
 sys.modules[__name__].__class__ = _Package
 

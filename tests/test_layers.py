@@ -60,3 +60,23 @@ def test_the_package_still_registers_its_gymnasium_ids_and_serves_the_env_on_fir
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.split() == ["ModularArmEnv", "OrderEnforcingWrapper"]
+
+
+def test_the_package_pickles_by_name_so_env_creators_that_use_it_pickle_too() -> None:
+    """Ray's cloudpickle pickles an env creator defined in a script by value, with the ``mdc_env`` it
+    refers to; the package's module subclass must pickle by name as any module does."""
+    import pickle
+
+    import mdc_env
+
+    assert pickle.loads(pickle.dumps(mdc_env)) is mdc_env
+    code = (
+        "import pickle, cloudpickle, mdc_env\n"
+        "def make_env(config):\n"
+        "    return mdc_env.parallel_env(scenario='random_reach', backend='kinematic')\n"
+        "restored = pickle.loads(cloudpickle.dumps(make_env))\n"
+        "print(type(restored({})).__name__)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "ModularArmEnv"
