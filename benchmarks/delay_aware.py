@@ -43,6 +43,10 @@ from mdc_training.report import Family
 from mdc_training.report import default_families as report_families
 from mdc_training.robustness import (
     DEGRADED_SHARE,
+    MDC,
+    MDC_CHAIN,
+    MDC_CHAIN_DELAY_AWARE,
+    MDC_DELAY_AWARE,
     Condition,
     RobustController,
     default_families,
@@ -61,17 +65,12 @@ OBSTACLE_GOAL = 0.8
 
 
 def controllers(families: Sequence[str]) -> list[RobustController]:
-    """MDC, MDC delay-aware and the randomised-trained policy on ``families``."""
+    """MDC, MDC delay-aware (the sweep's) and the randomised-trained policy on ``families``."""
+    families = tuple(families)
     policy = model_controller(
-        "ppo_shared_random_reach_dr", ROOT / "models" / "ppo_shared_random_reach_dr.zip", tuple(families)
+        "ppo_shared_random_reach_dr", ROOT / "models" / "ppo_shared_random_reach_dr.zip", families
     )
-    return [
-        RobustController("MDC", "mdc", families=tuple(families)),
-        RobustController(
-            "MDC delay-aware", "mdc", MDCConfig(delay_aware=True), families=tuple(families), observe_age=True
-        ),  # fmt: skip
-        policy,
-    ]
+    return [replace(MDC, families=families), replace(MDC_DELAY_AWARE, families=families), policy]
 
 
 def module_families(base: str, episodes: int) -> list[Family]:
@@ -85,19 +84,8 @@ def module_families(base: str, episodes: int) -> list[Family]:
 
 
 def chain_controllers(families: Sequence[str]) -> list[RobustController]:
-    """The chain avoider and its delay-aware law, their constraints over the links (as in the sweep)."""
-    hops = {"neighbour_hops": 5}
-    return [
-        RobustController("MDC chain", "mdc", MDCConfig(avoidance="chain"), hops, families=tuple(families)),
-        RobustController(
-            "MDC chain delay-aware",
-            "mdc",
-            MDCConfig(avoidance="chain", delay_aware=True),
-            hops,
-            families=tuple(families),
-            observe_age=True,
-        ),  # fmt: skip
-    ]
+    """The sweep's chain avoider and its delay-aware law on ``families``."""
+    return [replace(c, families=tuple(families)) for c in (MDC_CHAIN, MDC_CHAIN_DELAY_AWARE)]
 
 
 def _rate(

@@ -58,6 +58,10 @@ from mdc_training.report import Family, model_env_kwargs, run_family
 __all__ = [
     "DEGRADED_SHARE",
     "FACTORS",
+    "MDC",
+    "MDC_CHAIN",
+    "MDC_CHAIN_DELAY_AWARE",
+    "MDC_DELAY_AWARE",
     "Condition",
     "RobustController",
     "conditions",
@@ -165,6 +169,25 @@ def _median_seed_model(group: Path) -> Path:
 REACH_FAMILIES = ("random_reach", "random_failure")
 ALL_FAMILIES = (*REACH_FAMILIES, "blocking_bars_verified")
 
+#: MDC and the chain avoider (its constraints over the env's links), each with its delay-aware law, which
+#: reads the ages of its information and so observes them. Other sweeps take them with other families
+#: (``dataclasses.replace(MDC, families=…)``).
+MDC = RobustController("MDC", "mdc", families=ALL_FAMILIES)
+MDC_DELAY_AWARE = RobustController(
+    "MDC delay-aware", "mdc", MDCConfig(delay_aware=True), families=ALL_FAMILIES, observe_age=True
+)
+MDC_CHAIN = RobustController(
+    "MDC chain", "mdc", MDCConfig(avoidance="chain"), {"neighbour_hops": 5}, families=("blocking_bars_verified",)
+)
+MDC_CHAIN_DELAY_AWARE = RobustController(
+    "MDC chain delay-aware",
+    "mdc",
+    MDCConfig(avoidance="chain", delay_aware=True),
+    {"neighbour_hops": 5},
+    families=("blocking_bars_verified",),
+    observe_age=True,
+)
+
 
 def model_controller(label: str, model: Path, families: tuple[str, ...]) -> RobustController:
     """A shipped model with its card's env arguments; it observes ages if it was trained with them."""
@@ -183,26 +206,10 @@ def default_controllers(root: Path = ROOT) -> list[RobustController]:
     if not (models / "ppo_shared_avoid" / "group.json").is_file():
         raise SystemExit(f"mdc_training.robustness evaluates the models of a checkout; {models} has none")
     controllers = [
-        RobustController("MDC", "mdc", families=ALL_FAMILIES),
-        RobustController(
-            "MDC chain",
-            "mdc",
-            MDCConfig(avoidance="chain"),
-            {"neighbour_hops": 5},
-            families=("blocking_bars_verified",),
-        ),
-        # The delay-aware law reads the ages of its information: it observes them.
-        RobustController(
-            "MDC delay-aware", "mdc", MDCConfig(delay_aware=True), families=ALL_FAMILIES, observe_age=True
-        ),
-        RobustController(
-            "MDC chain delay-aware",
-            "mdc",
-            MDCConfig(avoidance="chain", delay_aware=True),
-            {"neighbour_hops": 5},
-            families=("blocking_bars_verified",),
-            observe_age=True,
-        ),
+        MDC,
+        MDC_CHAIN,
+        MDC_DELAY_AWARE,
+        MDC_CHAIN_DELAY_AWARE,
         RobustController("DLS", "dls-observations", families=ALL_FAMILIES),
         model_controller("ppo_shared_random_reach", models / "ppo_shared_random_reach.zip", REACH_FAMILIES),
     ]
