@@ -58,8 +58,8 @@ class DelayAwareConfig:
 
     ``predict_own_motion``: rotate the stale ^iP_d by the module's own motion since it was measured;
     ``damping`` (1/rad, ≥ 0): gain of the age-scaled damping on the drift ``age · ω`` (0 = off);
-    ``own_speed_weight`` (≥ 0): weight of the module's own joint speed as a measure of how fast the chain moves (0 = the messages' rate of change only);
-    The defaults were tuned on ``random_reach`` seeds 7000-7039 (``python -m benchmarks.delay_aware
+    ``own_speed_weight`` (≥ 0): weight of the module's own joint speed as a measure of how fast the
+    chain moves (0 = the messages' rate of change only). The defaults were tuned on ``random_reach`` seeds 7000-7039 (``python -m benchmarks.delay_aware
     --candidates``), not on the sweep's held-out seeds.
     """
 
@@ -70,13 +70,11 @@ class DelayAwareConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.predict_own_motion, (bool, np.bool_)):
             raise TypeError(f"DelayAwareConfig.predict_own_motion must be a bool, got {self.predict_own_motion!r}")
-        checks = (("damping", False), ("own_speed_weight", False))
-        for name, positive in checks:
+        for name in ("damping", "own_speed_weight"):
             value = getattr(self, name)
             valid = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            if not valid or value < 0 or (positive and value == 0):
-                bound = "> 0" if positive else ">= 0"
-                raise ValueError(f"DelayAwareConfig.{name} must be a finite number {bound}, got {value!r}")
+            if not valid or value < 0:
+                raise ValueError(f"DelayAwareConfig.{name} must be a finite number >= 0, got {value!r}")
 
 
 class ModuleDelayState:

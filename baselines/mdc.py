@@ -257,8 +257,7 @@ class MDCController:
         cfg = self.config
         goal = joint_goal(obs[OBS["ee_position"]], obs[OBS["goal_position"]])
         tau = time_constant(obs[OBS["hops_to_end_effector"]][0], cfg.tau_end_effector, cfg.tau_growth)
-        rates = goal / tau
-        return rates if rate_scale == 1.0 else rates * rate_scale
+        return goal / tau * rate_scale  # × 1.0 leaves every float as it is: the paper's MDC bitwise
 
     def module_action(
         self, obs: np.ndarray, requests: tuple[AvoidanceRequest, ...] = (), rate_scale: float = 1.0
@@ -353,9 +352,7 @@ class MDCController:
                     for agent, obs in observations.items()
                 }
             # Constraints travel from the end effector towards the base, one hop per module.
-            return _down_the_chain(
-                observations, lambda obs, inbox, scale: self.chain_module_action(obs, inbox, scale), None, scales
-            )
+            return _down_the_chain(observations, self.chain_module_action, None, scales)
         if not self.config.broadcast:
             return {
                 agent: self.module_action(obs, rate_scale=scales[agent])[0].astype(np.float32)
