@@ -78,8 +78,9 @@ class DelayAwareConfig:
 
 
 class ModuleDelayState:
-    """One module's memory for the delay-aware law: its own joint angles, one entry per control step,
-    and its last two fresh rotational goals with the step their information was measured at."""
+    """One module's memory for the delay-aware law: its own joint angles, one entry per control step (kept
+    for the own-motion prediction only), and its last two fresh rotational goals with the step their
+    information was measured at."""
 
     def __init__(self, config: DelayAwareConfig) -> None:
         self.config = config
@@ -100,13 +101,14 @@ class ModuleDelayState:
         With ``goal_age_s`` 0 the observation is returned as it is with a scale of 1.0.
         """
         self._step += 1
+        cfg = self.config
         angles = obs[OBS["joint_angles"]]
-        self._angles.append(np.array(angles, dtype=float))
+        if cfg.predict_own_motion:  # only the prediction reads the history
+            self._angles.append(np.array(angles, dtype=float))
         lag = int(round(goal_age_s / control_dt))
         if lag <= 0:
             self._goals.clear()  # fresh information: nothing to predict, no stale rate to keep
             return obs, 1.0
-        cfg = self.config
         if cfg.predict_own_motion:
             then = self._angles[max(0, len(self._angles) - 1 - lag)]
             turn = module_rotation(np.asarray(angles, dtype=float)).T @ module_rotation(then)

@@ -102,7 +102,7 @@ def test_damping_slows_a_module_whose_late_information_changes_fast() -> None:
 
 
 def test_joint_history_is_bounded() -> None:
-    state = ModuleDelayState(DelayAwareConfig())
+    state = ModuleDelayState(DelayAwareConfig(predict_own_motion=True))  # the history serves the prediction
     obs = np.zeros(OBS_DIM)
     obs[OBS["ee_position"]] = (0.0, 0.0, 0.1)
     obs[OBS["goal_position"]] = (0.0, 0.1, 0.1)
